@@ -36,6 +36,25 @@ from spn_torch.network import CompiledSPN
 ARRAYS_SCHEMA = "spn_torch.arrays/1"
 
 
+def logical_children(spn: CompiledSPN) -> list[np.ndarray]:
+    """Per layer (``spn.layers`` order), its child rows mapped to public columns (same shape as the rows).
+
+    Free layers index the free-stage buffer, spine layers the spine buffer (see
+    :mod:`spn_torch.network`); both map onto the public layout, where column 0 is log 1.
+    """
+    of_phys = np.full(spn.num_physical, -1, dtype=np.int64)
+    of_phys[spn.physical_of_logical.cpu().numpy()] = np.arange(spn.num_columns)
+    spine_in = of_phys[spn.spine_inputs.cpu().numpy()]
+    of_spine = np.concatenate([spine_in, of_phys[spn.num_free :]])
+    out = []
+    num_free_layers = len(spn.free_layers)
+    for i, layer in enumerate(spn.layers):
+        table = of_phys if i < num_free_layers else of_spine
+        rows = layer.child if layer.kind == "sum" else layer.edges()[0]
+        out.append(table[rows.cpu().numpy()])
+    return out
+
+
 def spn_arrays(spn: CompiledSPN) -> dict[str, np.ndarray]:
     """The arrays of ``spn`` under the keys documented in this module."""
 
@@ -52,17 +71,18 @@ def spn_arrays(spn: CompiledSPN) -> dict[str, np.ndarray]:
         "gauss_log_std": arr(spn.gaussian.log_std),
         "num_layers": np.array(len(spn.layers), dtype=np.int64),
     }
-    for i, layer in enumerate(spn.layers):
+    for i, (layer, child) in enumerate(zip(spn.layers, logical_children(spn))):
         out[f"layer{i}_num_nodes"] = np.array(layer.num_nodes, dtype=np.int64)
-        # the module's buffer has a constant column 0 in front; the exported layout has none
-        if hasattr(layer, "log_weights"):
+        # the public layout has a constant column 0 in front; the exported layout has none
+        if layer.kind == "sum":
             out[f"layer{i}_kind"] = np.array("sum")
-            out[f"layer{i}_child"] = np.maximum(arr(layer.child) - 1, 0)
+            out[f"layer{i}_child"] = np.maximum(child - 1, 0)
             out[f"layer{i}_mask"] = arr(layer.mask)
             out[f"layer{i}_log_weights"] = arr(layer.masked_log_weights())
-        else:
-            child, parent = layer.edges()
+        elif layer.kind == "product":
             out[f"layer{i}_kind"] = np.array("product")
-            out[f"layer{i}_child"] = arr(child) - 1
-            out[f"layer{i}_parent"] = arr(parent)
+            out[f"layer{i}_child"] = child - 1
+            out[f"layer{i}_parent"] = arr(layer.edges()[1])
+        else:
+            raise ValueError(f"layer {i}: kind {layer.kind!r} has no entry in schema {ARRAYS_SCHEMA}")
     return out

@@ -18,6 +18,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from spn_torch.semiring import Semiring
+
 ACTIONS = ("UP", "LEFT", "RIGHT")
 
 
@@ -129,8 +131,8 @@ def sensitivity(spn: Any, pixels: Tensor, class_var: int, num_classes: int, targ
     marg = torch.ones_like(rows, dtype=torch.bool)
     marg[:, class_var] = False
     with torch.no_grad():
-        leaves = spn.leaf_values(rows, observed, False)  # (C, num_leaves) log L
-        leaves_m = spn.leaf_values(rows, marg, False)  # log M_L
+        leaves = spn.leaf_values(rows, observed, Semiring.SUM_PRODUCT)  # (C, num_leaves) log L
+        leaves_m = spn.leaf_values(rows, marg, Semiring.SUM_PRODUCT)  # log M_L
     var = torch.cat([spn.categorical.var, spn.gaussian.var])
     on_pixel = var != class_var
     if bool((leaves[:, on_pixel] < min_leaf_log).any()):
@@ -138,7 +140,7 @@ def sensitivity(spn: Any, pixels: Tensor, class_var: int, num_classes: int, targ
     with torch.enable_grad():
         lv = leaves.detach().clone().requires_grad_(True)
         propagate = spn.propagate if hasattr(spn, "propagate") else spn._propagate  # older policy.pt files
-        root = propagate(lv, False)[:, -1]  # (C,) log S(x, y)
+        root = propagate(lv, Semiring.SUM_PRODUCT)[:, -1]  # (C,) log S(x, y)
         (g,) = torch.autograd.grad(root.sum(), lv)
     g = g.to(torch.float64)
     change = g * (torch.exp((leaves_m - leaves).to(torch.float64)) - 1.0)  # (C, num_leaves)

@@ -1,4 +1,4 @@
-"""All Gaussian leaves of a network, evaluated in one vectorized expression."""
+"""All Gaussian leaves of a network, evaluated in one vectorized expression per pass."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import torch
 from torch import Tensor, nn
 
 from spn_torch.logspace import HALF_LOG_2PI
+from spn_torch.semiring import Semiring
 
 
 class GaussianLeafLayer(nn.Module):
@@ -21,35 +22,36 @@ class GaussianLeafLayer(nn.Module):
         super().__init__()
         assert var.shape == mean.shape == std.shape and var.dim() == 1, "var, mean, std must be (num_leaves,)"
         assert bool((std > 0).all()), "Gaussian leaves need positive std"
+        self.kind: str = "gaussian"
         self.num_leaves: int = int(var.shape[0])
         self.half_log_2pi: float = HALF_LOG_2PI
         self.register_buffer("var", var.long())
         self.mean = nn.Parameter(mean.clone(), requires_grad=False)
         self.log_std = nn.Parameter(std.log(), requires_grad=False)
 
-    def forward(self, x: Tensor, missing: Tensor) -> Tensor:
-        """Log-densities ``(batch, num_leaves)``; missing variables give 0.
+    def forward(self, x_t: Tensor, missing_t: Tensor, semiring: Semiring) -> Tensor:
+        """Log-densities ``(num_leaves, batch)`` (node-major).
 
         Args:
-            x: ``(batch, num_vars)`` values (float or integer).
-            missing: ``(batch, num_vars)`` bool, True where marginalized.
+            x_t: ``(num_vars, batch)`` values (float or integer).
+            missing_t: ``(num_vars, batch)`` bool; a missing variable gives 0 (sum-product) or
+                the density at the mean (max-product).
+            semiring: a :class:`~spn_torch.semiring.Semiring`.
         """
-        xs = x.index_select(1, self.var).to(self.mean.dtype)
-        z = (xs - self.mean) * torch.exp(-self.log_std)
-        out = -0.5 * z * z - self.log_std - self.half_log_2pi
-        return out.masked_fill(missing.index_select(1, self.var), 0.0)
+        miss = missing_t.index_select(0, self.var)
+        xs = x_t.index_select(0, self.var).to(self.mean.dtype)
+        xs = torch.where(miss, torch.zeros_like(xs), xs)  # NaN inputs must not reach the gradient
+        z = (xs - self.mean.unsqueeze(1)) * torch.exp(-self.log_std).unsqueeze(1)
+        out = -0.5 * z * z - (self.log_std + self.half_log_2pi).unsqueeze(1)
+        if semiring == Semiring.MAX_PRODUCT:
+            fill = (-self.log_std - self.half_log_2pi).unsqueeze(1).expand_as(out)
+        else:
+            fill = torch.zeros_like(out)
+        return torch.where(miss, fill, out)
 
-    def forward_max(self, x: Tensor, missing: Tensor) -> Tensor:
-        """As :meth:`forward`, but a missing variable takes the mode (the mean)."""
-        out = self.forward(x, missing)
-        peak = (-self.log_std - self.half_log_2pi).unsqueeze(0).expand_as(out)
-        return torch.where(missing.index_select(1, self.var), peak, out)
-
-    def choose(self, x: Tensor, missing: Tensor, noise: bool) -> Tensor:
-        """Value per leaf: observed value, else the mean (MPE) or a draw (``noise``): ``(batch, num_leaves)``."""
-        batch = x.shape[0]
-        drawn = self.mean.unsqueeze(0).expand(batch, self.num_leaves)
+    def choose(self, batch: int, noise: bool) -> Tensor:
+        """Value per leaf, ``(num_leaves, batch)``: the mean (MPE) or a draw (``noise``)."""
+        drawn = self.mean.detach().unsqueeze(1).expand(self.num_leaves, batch)
         if noise:
-            drawn = drawn + torch.randn_like(drawn) * torch.exp(self.log_std)
-        observed = x.index_select(1, self.var).to(self.mean.dtype)
-        return torch.where(missing.index_select(1, self.var), drawn, observed)
+            drawn = drawn + torch.randn_like(drawn) * torch.exp(self.log_std.detach()).unsqueeze(1)
+        return drawn

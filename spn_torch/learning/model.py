@@ -19,6 +19,7 @@ from spn_torch.learning.hard import hard_counts
 from spn_torch.learning.reduce import ReducedNetwork, block_values
 from spn_torch.learning.soft import soft_objective
 from spn_torch.network import CompiledSPN
+from spn_torch.semiring import Semiring
 
 EVAL_BATCH: int = 256
 
@@ -98,10 +99,10 @@ class ReducedModel:
     @torch.no_grad()
     def counts(self, batch: Tuple[Tensor, Tensor], discriminative: bool) -> List[Tensor]:
         v, y = batch
-        _, observed = self.net.top_down(self.red.propagate(self._observed(v, y), True), False)
+        _, observed = self.net.top_down(self.red.propagate(self._observed(v, y), Semiring.MAX_PRODUCT), False)
         if not discriminative:
             return observed
-        _, hidden = self.net.top_down(self.red.propagate(v.amax(dim=1), True), False)
+        _, hidden = self.net.top_down(self.red.propagate(v.amax(dim=1), Semiring.MAX_PRODUCT), False)
         return [a - b for a, b in zip(observed, hidden)]
 
     @torch.no_grad()

@@ -26,6 +26,7 @@ from spn_torch.compile import compile_graph
 from spn_torch.export import spn_arrays
 from spn_torch.graph import Categorical, Graph, Node, Product, Sum
 from spn_torch.network import CompiledSPN
+from spn_torch.semiring import Semiring
 
 
 @dataclass
@@ -52,13 +53,13 @@ class ReducedNetwork:
     weight_map: List[Tensor]
     block_class_leaf: Tensor
 
-    def propagate(self, blocks: Tensor, use_max: bool) -> Tensor:
+    def propagate(self, blocks: Tensor, semiring: Semiring) -> Tensor:
         """All node log-values of ``net`` from block values ``(batch, num_blocks)``."""
-        return self.net.propagate(blocks.index_select(1, self.leaf_block), use_max)
+        return self.net.propagate(blocks.index_select(1, self.leaf_block), semiring)
 
-    def root(self, blocks: Tensor, use_max: bool = False) -> Tensor:
+    def root(self, blocks: Tensor, semiring: Semiring = Semiring.SUM_PRODUCT) -> Tensor:
         """``(batch,)`` root log-value from block values ``(batch, num_blocks)``."""
-        return self.propagate(blocks, use_max)[:, -1]
+        return self.propagate(blocks, semiring)[:, -1]
 
     @torch.no_grad()
     def pull_weights(self, spn: CompiledSPN) -> None:

@@ -1,0 +1,145 @@
+"""Policy latency and throughput, preprocessing included, in both runtimes (TorchScript and numpy).
+
+    python benchmarks/bench_latency.py --policy outputs/.../policy.pt      # a trained policy (+ its .npz)
+    python benchmarks/bench_latency.py --edges 250000                      # a random LearnSPN-shaped policy
+    python benchmarks/bench_latency.py --policy p.pt --edges 250000 --rounds 7 --batch 256
+
+Each figure is the median over ``--rounds`` rounds (the machine is shared): a round of
+single-frame calls reports the median call time, a round of batched calls the time per frame of
+a ``--batch``-frame call. Frames are rendered (``spn_torch.lane.render.make_dataset``), so
+preprocessing sees realistic images. One torch thread; numpy runs single-threaded too
+(set ``OMP_NUM_THREADS=1`` before starting for the BLAS pool). Also reported: the number of
+aten ops one scripted single-frame call dispatches (torch profiler, top-level ops only).
+Load both runtimes through ``deploy.runtime.load_policy``, exactly as the driver does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from deploy.runtime import load_policy  # noqa: E402
+
+
+def synthetic_policy(edges: int, folder: Path) -> Path:
+    """Export a q4 SPN policy around a random LearnSPN-shaped network of about ``edges`` edges."""
+    from synthetic_networks import lane_like_graph
+
+    from spn_torch import compile_spn
+    from spn_torch.lane.policy import SPNPolicy, export_policy, policy_metadata
+    from spn_torch.lane.preprocess import Preprocess
+
+    pre = Preprocess("q4")
+    spn = compile_spn(lane_like_graph(target_edges=edges), class_var=3600).eval()
+    policy = SPNPolicy(pre, spn, policy_metadata(pre, "spn", {"synthetic_edges": edges}))
+    path, _ = export_policy(policy, folder / f"synthetic_{edges}.pt")
+    return path
+
+
+def rounds_median(fn, rounds: int, calls: int) -> float:
+    """Median over ``rounds`` of the median seconds of ``calls`` calls of ``fn``."""
+    for _ in range(5):
+        fn()
+    meds = []
+    for _ in range(rounds):
+        times = []
+        for _ in range(calls):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        meds.append(statistics.median(times))
+    return statistics.median(meds)
+
+
+def aten_ops(module, frame: torch.Tensor) -> int:
+    """Top-level aten ops of one call (ops not nested inside another aten op)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with torch.inference_mode():
+        module(frame)
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            module(frame)
+    count = 0
+    for ev in prof.events():
+        if not ev.name.startswith("aten::"):
+            continue
+        parent = ev.cpu_parent
+        while parent is not None and not parent.name.startswith("aten::"):
+            parent = parent.cpu_parent
+        count += parent is None
+    return count
+
+
+def measure(path: Path, frames: np.ndarray, rounds: int, calls: int) -> dict:
+    policy = load_policy(path)
+    one = frames[:1].copy()
+    single = rounds_median(lambda: policy.predict(one), rounds, calls)
+    batch_calls = max(1, min(5, calls // 20))
+    batched = rounds_median(lambda: policy.predict(frames), rounds, batch_calls) / len(frames)
+    out = {"runtime": policy.runtime, "single_ms": 1e3 * single, "batched_ms": 1e3 * batched,
+           "speedup": single / batched}
+    if policy.runtime == "torch":
+        out["aten_ops"] = aten_ops(policy.module, torch.from_numpy(one))
+    return out
+
+
+def edges_of(path: Path) -> int:
+    with np.load(path.with_suffix(".npz")) as z:
+        total = 0
+        for i in range(int(z["num_layers"])):
+            if str(z[f"layer{i}_kind"]) == "sum":
+                total += int(z[f"layer{i}_mask"].sum())
+            else:
+                total += int(z[f"layer{i}_child"].shape[0]) if f"layer{i}_parent" in z.files else int(
+                    (z[f"layer{i}_child"] >= 0).sum())
+        return total
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", type=Path, action="append", default=[], help="policy.pt (its .npz is used too)")
+    p.add_argument("--edges", type=int, nargs="*", default=[], help="random policies of about this many edges")
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--calls", type=int, default=100, help="single-frame calls per round")
+    p.add_argument("--runtimes", nargs="+", default=["torch", "numpy"], choices=["torch", "numpy"])
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    from spn_torch.lane.render import make_dataset
+
+    frames, _ = make_dataset(args.batch, seed=123)
+    paths = list(args.policy)
+    tmp = Path(tempfile.mkdtemp(prefix="bench_latency_"))
+    for e in args.edges:
+        paths.append(synthetic_policy(e, tmp))
+    print(f"torch {torch.__version__}, numpy {np.__version__}, {platform.machine()}, 1 thread, "
+          f"load {os.getloadavg()[0]:.2f}, {time.strftime('%Y-%m-%d %H:%M')}")
+    print(f"| policy | edges | runtime | single ms/frame | batch {args.batch} ms/frame | batch speed-up | aten ops |")
+    print("|---|---|---|---|---|---|---|")
+    for path in paths:
+        edges = edges_of(path)
+        for rt in args.runtimes:
+            file = path if rt == "torch" else path.with_suffix(".npz")
+            r = measure(file, frames, args.rounds, args.calls)
+            print(f"| {path.name} | {edges:,} | {rt} | {r['single_ms']:.3f} | {r['batched_ms']:.4f} | "
+                  f"{r['speedup']:.1f}x | {r.get('aten_ops', '-')} |", flush=True)
+    print(f"(load after: {os.getloadavg()[0]:.2f})")
+
+
+if __name__ == "__main__":
+    main()
