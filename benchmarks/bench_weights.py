@@ -24,12 +24,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+sys.path.insert(0, str(REPO / "tests"))
 from bench_structure import lane_frames  # noqa: E402
+from spn_factory import random_spn  # noqa: E402
 
 from spn_torch import Graph, compile_spn  # noqa: E402
 from spn_torch.learning import WeightLearningConfig, train_weights  # noqa: E402
-from spn_torch.learning.toy import random_spn  # noqa: E402
 
 LEVELS, NUM_PIXELS = 16, 3600
 METHOD_LR = {"g": 1e-4, "d": 1e-4, "hg": 1e-4, "hd": 1e-4, "em": 1e-2, "s": 1e-2}
@@ -39,7 +42,7 @@ def build_graph(args: argparse.Namespace) -> Graph:
     if args.graph:
         return Graph.load(args.graph)
     if args.synthetic:
-        return random_spn([LEVELS] * NUM_PIXELS + [3], seed=0, max_depth=4)
+        return random_spn([LEVELS] * NUM_PIXELS + [3], 0, depth=4)
     from spn_torch.structure import learn_spn
 
     start = time.perf_counter()

@@ -1,14 +1,22 @@
 """numpy evaluator of ``policy.npz``: the compiled SPN's arrays plus preprocessing.
 
 Needs only numpy (no torch). The arrays follow ``spn_torch/export.py`` (schema
-``spn_torch.arrays/1``): value-buffer columns are categorical leaves, Gaussian leaves, then
-each layer in evaluation order, root last. Products add their children's log-values (edges
-pre-sorted by parent so one ``np.add.reduceat`` does a whole layer); sums take a stable
-logsumexp over ``log_weights + gathered children`` (padding slots carry a huge negative
-weight). Everything is evaluated in float64.
+``spn_torch.arrays/1``): value columns are categorical leaves, Gaussian leaves, then each layer
+in evaluation order, root last. Everything is evaluated in float64.
 
-The class posterior evaluates the network on ``num_classes`` copies of each pixel row with
-the class variable (column ``class_var``) set to 0, 1, 2 and normalizes (softmax).
+At load the runtime compiles the arrays into a plan (:class:`_Plan`), as the torch engine does:
+
+* values are node-major, ``(rows, batch)``, so each layer gathers whole rows;
+* products whose children are all categorical leaves ("blocks") are grouped by scope and read
+  straight from the codes: one row gather from a per-group table and one ``np.add.reduceat``
+  per pass, without writing the leaves;
+* for the class posterior, the nodes whose scope holds the class variable (the *spine*) are
+  evaluated once per class value over copies of the rows they read, everything else once per
+  frame. Other products use ``np.add.reduceat`` over children sorted by parent, sums a stable
+  log-sum-exp over ``(children, nodes, batch)``.
+
+``NumpySPN.log_value(x)`` is log S(x); ``NumpySPN.class_log_joint(x, class_var, C)`` is
+log S(x, y) for every class value y.
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ from deploy.spec import PolicyFormatError, check_metadata
 
 ARRAYS_SCHEMA = "spn_torch.arrays/1"
 HALF_LOG_2PI = 0.9189385332046727
+LOG_PAD = -1.0e30
 
 
 def _key(arrays: dict, key: str, source: str) -> np.ndarray:
@@ -31,93 +40,287 @@ def _key(arrays: dict, key: str, source: str) -> np.ndarray:
 
 
 class _Product:
-    """Product layer: ``(batch, columns) -> (batch, num_nodes)`` sum of children."""
+    """Products of one layer: ``(rows, batch) -> (n, batch)`` sums of children."""
 
-    def __init__(self, child: np.ndarray, parent: np.ndarray, num_nodes: int, where: str) -> None:
+    def __init__(self, child: np.ndarray, parent: np.ndarray, num_nodes: int) -> None:
         order = np.argsort(parent, kind="stable")
-        self.child = child[order].astype(np.int64)
+        self.child = child[order]
         counts = np.bincount(parent, minlength=num_nodes)
-        if counts.shape[0] != num_nodes or (counts == 0).any():
-            raise PolicyFormatError(f"{where}: every product node needs at least one edge")
-        self.starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        self.starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
 
     def __call__(self, buf: np.ndarray) -> np.ndarray:
-        return np.add.reduceat(buf[:, self.child], self.starts, axis=1)
+        return np.add.reduceat(buf[self.child], self.starts, axis=0)
 
 
 class _Sum:
-    """Sum layer: ``(batch, columns) -> (batch, num_nodes)`` logsumexp of weighted children."""
+    """Sums of one layer: ``(rows, batch) -> (n, batch)`` log-sum-exp of weighted children."""
 
-    def __init__(self, child: np.ndarray, mask: np.ndarray, log_weights: np.ndarray, where: str) -> None:
-        if child.shape != mask.shape or child.shape != log_weights.shape or child.ndim != 2:
-            raise PolicyFormatError(f"{where}: child, mask and log_weights must share one (n, W) shape")
-        self.shape = child.shape
-        self.flat_child = child.reshape(-1).astype(np.int64)
-        self.log_w = np.where(mask, log_weights.astype(np.float64), -1.0e30)
+    def __init__(self, child: np.ndarray, log_w: np.ndarray) -> None:
+        self.child = np.ascontiguousarray(child.T)  # (W, n): reduce over the outer axis
+        self.log_w = np.ascontiguousarray(log_w.T)[:, :, None]
 
     def __call__(self, buf: np.ndarray) -> np.ndarray:
-        s = buf[:, self.flat_child].reshape(buf.shape[0], *self.shape) + self.log_w
-        m = s.max(axis=2)
-        return m + np.log(np.exp(s - m[:, :, None]).sum(axis=2))
+        s = buf[self.child] + self.log_w  # (W, n, batch)
+        m = s.max(axis=0)
+        return m + np.log(np.exp(s - m).sum(axis=0))
+
+
+class _Stage:
+    """Layers over one buffer whose first ``num_inputs`` rows are given."""
+
+    def __init__(self, num_inputs: int) -> None:
+        self.num_inputs = num_inputs
+        self.ops: list = []
+        self.size = num_inputs
+
+    def add(self, op, n: int) -> int:
+        """Append ``op`` writing ``n`` rows; returns its first row."""
+        self.ops.append((op, self.size, n))
+        self.size += n
+        return self.size - n
+
+    def run(self, inputs: np.ndarray) -> np.ndarray:
+        buf = np.empty((self.size, inputs.shape[1]))
+        buf[: self.num_inputs] = inputs
+        for op, start, n in self.ops:
+            buf[start : start + n] = op(buf)
+        return buf
 
 
 class NumpySPN:
-    """The compiled SPN from its exported arrays. ``log_value(x)``: ``(batch, num_vars) -> (batch,)``."""
+    """The compiled SPN from its exported arrays.
+
+    ``log_value(x)``: ``(batch, num_vars) -> (batch,)``; ``class_log_joint(x, class_var, C)``:
+    ``(batch, num_vars) -> (batch, C)``. Negative (or NaN) entries of ``x`` are missing and
+    summed out.
+    """
 
     def __init__(self, arrays: dict, source: str = "arrays") -> None:
         schema = str(_key(arrays, "spn_schema", source))
         if schema != ARRAYS_SCHEMA:
             raise PolicyFormatError(f"{source}: spn_schema is {schema!r}, expected {ARRAYS_SCHEMA!r}")
+        self.source = source
         self.num_vars = int(_key(arrays, "num_vars", source))
-        self.cat_var = _key(arrays, "cat_var", source).astype(np.int64)
-        self.cat_log_probs = _key(arrays, "cat_log_probs", source).astype(np.float64)
-        self.gauss_var = _key(arrays, "gauss_var", source).astype(np.int64)
+        self.cat_var = _key(arrays, "cat_var", source).astype(np.intp)
+        lp = _key(arrays, "cat_log_probs", source).astype(np.float64)
+        self.max_categories = int(lp.shape[1]) if lp.ndim == 2 else 1
+        self.cat_log_probs = lp.reshape(len(self.cat_var), self.max_categories)
+        self.extended = np.concatenate([self.cat_log_probs, np.zeros((len(lp), 1))], 1)  # code K: missing
+        self.gauss_var = _key(arrays, "gauss_var", source).astype(np.intp)
         self.gauss_mean = _key(arrays, "gauss_mean", source).astype(np.float64)
         self.gauss_log_std = _key(arrays, "gauss_log_std", source).astype(np.float64)
-        n_cat, k = self.cat_log_probs.shape if self.cat_log_probs.ndim == 2 else (0, 1)
-        self.max_categories = max(int(k), 1)
-        self.cat_offset = np.arange(n_cat, dtype=np.int64) * self.max_categories
-        self.num_leaves = int(self.cat_var.shape[0] + self.gauss_var.shape[0])
-        self.layers: list = []
-        self.widths: list[int] = []
+        self.num_cat = len(self.cat_var)
+        self.cat_vars = np.unique(self.cat_var)
+        self.num_leaves = self.num_cat + len(self.gauss_var)
+        self.layers: list[tuple[str, int, np.ndarray, np.ndarray]] = []
         for i in range(int(_key(arrays, "num_layers", source))):
             where = f"{source}: layer{i}"
             kind = str(_key(arrays, f"layer{i}_kind", source))
             n = int(_key(arrays, f"layer{i}_num_nodes", source))
-            child = _key(arrays, f"layer{i}_child", source)
+            child = _key(arrays, f"layer{i}_child", source).astype(np.intp)
             if kind == "product":
-                self.layers.append(_Product(child, _key(arrays, f"layer{i}_parent", source), n, where))
+                parent = _key(arrays, f"layer{i}_parent", source).astype(np.intp)
+                counts = np.bincount(parent, minlength=n) if parent.size else np.zeros(n, np.intp)
+                if child.shape != parent.shape or counts.shape[0] != n or (counts == 0).any():
+                    raise PolicyFormatError(f"{where}: every product node needs at least one edge")
+                self.layers.append((kind, n, child, parent))
             elif kind == "sum":
                 mask = _key(arrays, f"layer{i}_mask", source).astype(bool)
-                self.layers.append(_Sum(child, mask, _key(arrays, f"layer{i}_log_weights", source), where))
+                log_w = _key(arrays, f"layer{i}_log_weights", source).astype(np.float64)
+                if child.shape != mask.shape or child.shape != log_w.shape or child.ndim != 2:
+                    raise PolicyFormatError(f"{where}: child, mask and log_weights must share one (n, W) shape")
+                self.layers.append((kind, n, child, np.where(mask, log_w, LOG_PAD)))
             else:
                 raise PolicyFormatError(f"{where}: unknown layer kind {kind!r}")
-            self.widths.append(n)
-        self.num_columns = self.num_leaves + sum(self.widths)
+        self.num_columns = self.num_leaves + sum(layer[1] for layer in self.layers)
+        start = self.num_leaves
+        for i, (_, n, child, _) in enumerate(self.layers):
+            if child.size and (child.min() < 0 or child.max() >= start):
+                raise PolicyFormatError(f"{source}: layer{i}_child refers to a column that is not computed before it")
+            start += n
+        self._plans: dict[int, _Plan] = {}
 
-    def log_value(self, x: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
-        """log S(x) ``(batch,)`` for ``x`` ``(batch, num_vars)``; missing (default: x < 0) sum out."""
+    def plan(self, class_var: int) -> "_Plan":
+        """The evaluation plan for ``class_var`` (-1: plain evaluation), built once."""
+        if class_var not in self._plans:
+            self._plans[class_var] = _Plan(self, class_var)
+        return self._plans[class_var]
+
+    def codes(self, x: np.ndarray, missing: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """``(codes (batch, num_vars) intp, missing)``: a missing entry becomes code ``K`` (log 1)."""
+        x = np.asarray(x)
         if x.ndim != 2 or x.shape[1] != self.num_vars:
             raise ValueError(f"SPN input must be (batch, {self.num_vars}), got {x.shape}")
         if missing is None:
             missing = (x < 0) | np.isnan(x) if np.issubdtype(x.dtype, np.floating) else x < 0
-        x = np.where(missing, 0, x)
-        batch = x.shape[0]
-        buf = np.empty((batch, self.num_columns), dtype=np.float64)
-        nc = self.cat_var.shape[0]
-        if nc:
-            codes = np.clip(x[:, self.cat_var].astype(np.int64), 0, self.max_categories - 1)
-            vals = np.take(self.cat_log_probs, codes + self.cat_offset)
-            buf[:, :nc] = np.where(missing[:, self.cat_var], 0.0, vals)
-        if self.gauss_var.shape[0]:
-            z = (x[:, self.gauss_var].astype(np.float64) - self.gauss_mean) * np.exp(-self.gauss_log_std)
-            vals = -0.5 * z * z - self.gauss_log_std - HALF_LOG_2PI
-            buf[:, nc : self.num_leaves] = np.where(missing[:, self.gauss_var], 0.0, vals)
-        col = self.num_leaves
-        for layer, width in zip(self.layers, self.widths):
-            buf[:, col : col + width] = layer(buf[:, :col])
-            col += width
-        return buf[:, -1].copy()
+        codes = np.where(missing, 0, x).astype(np.intp)
+        if self.num_cat and codes.size and codes[:, self.cat_vars].max() >= self.max_categories:
+            raise ValueError(f"{self.source}: a categorical value is {self.max_categories} or more")
+        codes[missing] = self.max_categories
+        return codes, missing
+
+    def log_value(self, x: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
+        """log S(x) ``(batch,)`` for ``x`` ``(batch, num_vars)``; missing (default: x < 0) sum out."""
+        codes, missing = self.codes(x, missing)
+        return self.plan(-1).run(x, codes, missing, 1)[:, 0]
+
+    def class_log_joint(self, x: np.ndarray, class_var: int, num_classes: int) -> np.ndarray:
+        """log S(x, y) ``(batch, num_classes)`` for every class value y; the class column of ``x`` is ignored."""
+        if not 0 <= class_var < self.num_vars:
+            raise ValueError(f"class_var {class_var} is not a variable of the network")
+        if num_classes > self.max_categories:
+            raise ValueError(f"{num_classes} classes but the leaf tables hold {self.max_categories} values")
+        x = np.array(x, copy=True)
+        x[:, class_var] = -1
+        codes, missing = self.codes(x, None)
+        return self.plan(class_var).run(x, codes, missing, num_classes)
+
+
+class _Plan:
+    """Two-stage evaluation of a :class:`NumpySPN` for one class variable (-1: none).
+
+    Free stage rows: the leaves other nodes read, the Gaussian leaves, the blocks, then the
+    free internal nodes in layer order. Spine stage rows: the free rows the spine reads, the
+    class leaves, then the spine nodes in layer order.
+    """
+
+    def __init__(self, spn: NumpySPN, class_var: int) -> None:
+        self.spn = spn
+        total, n_cat = spn.num_columns, spn.num_cat
+        is_cat = np.zeros(total, dtype=bool)
+        is_cat[:n_cat] = True
+        dep = np.zeros(total, dtype=bool)  # the scope holds the class variable
+        if class_var >= 0:
+            dep[:n_cat] = spn.cat_var == class_var
+        edges = []  # per layer: (node columns, children (E,), local parent (E,)) of the real edges
+        col = spn.num_leaves
+        for kind, n, child, extra in spn.layers:
+            cols = np.arange(col, col + n)
+            if kind == "product":
+                kid, par = child, extra
+            else:
+                real = extra > LOG_PAD / 2
+                kid, par = child[real], np.nonzero(real)[0]
+            hit = np.zeros(n, dtype=bool)
+            np.logical_or.at(hit, par, dep[kid])
+            dep[cols] = hit
+            edges.append((cols, kid, par))
+            col += n
+        # blocks: free products of categorical leaves
+        is_block = np.zeros(total, dtype=bool)
+        blocks: list[np.ndarray] = []
+        for (cols, kid, par), (kind, n, _, _) in zip(edges, spn.layers):
+            if kind != "product":
+                continue
+            leafy = np.ones(n, dtype=bool)
+            np.logical_and.at(leafy, par, is_cat[kid])
+            for c in cols[leafy & ~dep[cols]]:
+                is_block[c] = True
+            order = np.argsort(par, kind="stable")
+            groups = np.split(kid[order], np.cumsum(np.bincount(par, minlength=n))[:-1])
+            blocks.extend(groups[i] for i in np.flatnonzero(leafy & ~dep[cols]))
+        block_cols = np.flatnonzero(is_block)
+        needed = np.zeros(total, dtype=bool)  # read by a node that is not a block
+        for cols, kid, par in edges:
+            needed[kid[~is_block[cols[par]]]] = True
+        self.leaves = np.flatnonzero(needed[:n_cat] & ~dep[:n_cat])
+        self.class_leaves = np.flatnonzero(dep[:n_cat])
+        row = np.full(total, -1, dtype=np.intp)
+        start = 0
+        for part in (self.leaves, np.arange(n_cat, spn.num_leaves), block_cols):
+            row[part] = start + np.arange(len(part))
+            start += len(part)
+        self.free = _Stage(start)
+        self._blocks(blocks)
+        for (cols, kid, par), (kind, n, child, extra) in zip(edges, spn.layers):
+            keep = ~dep[cols] & ~is_block[cols]
+            if keep.any():
+                first = self.free.add(self._op(kind, child, extra, kid, par, keep, row), int(keep.sum()))
+                row[cols[keep]] = first + np.arange(int(keep.sum()))
+        self.root_in_spine = bool(dep[total - 1])
+        self.root_row = int(row[total - 1])
+        if not self.root_in_spine:
+            return
+        read = np.zeros(total, dtype=bool)
+        for cols, kid, par in edges:
+            sel = dep[cols[par]] & ~dep[kid]
+            read[kid[sel]] = True
+        read_cols = np.flatnonzero(read)
+        self.spine_reads = row[read_cols]
+        srow = np.full(total, -1, dtype=np.intp)
+        srow[read_cols] = np.arange(len(read_cols))
+        srow[self.class_leaves] = len(read_cols) + np.arange(len(self.class_leaves))
+        self.spine = _Stage(len(read_cols) + len(self.class_leaves))
+        for (cols, kid, par), (kind, n, child, extra) in zip(edges, spn.layers):
+            keep = dep[cols]
+            if keep.any():
+                first = self.spine.add(self._op(kind, child, extra, kid, par, keep, srow), int(keep.sum()))
+                srow[cols[keep]] = first + np.arange(int(keep.sum()))
+        self.root_row = int(srow[total - 1])
+
+    @staticmethod
+    def _op(kind: str, child: np.ndarray, extra: np.ndarray, kid: np.ndarray, par: np.ndarray,
+            keep: np.ndarray, row: np.ndarray):
+        """The layer restricted to the nodes ``keep``, children mapped to stage rows ``row``."""
+        if kind == "product":
+            local = np.cumsum(keep) - 1
+            edge = keep[par]
+            return _Product(row[kid[edge]], local[par[edge]], int(keep.sum()))
+        real = extra[keep] > LOG_PAD / 2
+        return _Sum(np.where(real, row[child[keep]], 0), extra[keep])
+
+    def _blocks(self, blocks: list[np.ndarray]) -> None:
+        """Group the blocks by scope; table row ``(scope variable, value)`` holds the group's leaves."""
+        spn = self.spn
+        k1 = spn.max_categories + 1
+        groups: dict[tuple, list[int]] = {}
+        for b, leaves in enumerate(blocks):
+            groups.setdefault(tuple(sorted(spn.cat_var[leaves].tolist())), []).append(b)
+        width = max((len(g) for g in groups.values()), default=1)
+        bag_var: list[int] = []
+        starts: list[int] = []
+        table: list[np.ndarray] = []
+        slot = np.zeros(len(blocks), dtype=np.intp)
+        for gi, (scope, members) in enumerate(groups.items()):
+            starts.append(len(bag_var))
+            by_var = [dict(zip(spn.cat_var[blocks[b]].tolist(), blocks[b].tolist())) for b in members]
+            leaf = np.array([[d[v] for d in by_var] for v in scope], dtype=np.intp)  # (|scope|, k_g)
+            rows = np.zeros((len(scope), k1, width))
+            rows[:, :, : len(members)] = spn.extended[leaf].transpose(0, 2, 1)
+            table.append(rows.reshape(-1, width))
+            bag_var.extend(scope)
+            slot[members] = gi * width + np.arange(len(members))
+        self.bag_var = np.array(bag_var, dtype=np.intp)
+        self.bag_base = np.arange(len(bag_var), dtype=np.intp) * k1
+        self.bag_starts = np.array(starts, dtype=np.intp)
+        self.bag_table = np.concatenate(table) if table else np.zeros((0, width))
+        self.block_slot = slot
+
+    def run(self, x: np.ndarray, codes: np.ndarray, missing: np.ndarray, copies: int) -> np.ndarray:
+        """Root log-values ``(batch, copies)``: copy ``c`` sets the class leaves to class value ``c``."""
+        spn = self.spn
+        batch = codes.shape[0]
+        inputs = np.empty((self.free.num_inputs, batch))
+        n_leaf, n_g = len(self.leaves), len(spn.gauss_var)
+        if n_leaf:
+            idx = self.leaves[:, None] * (spn.max_categories + 1) + codes[:, spn.cat_var[self.leaves]].T
+            inputs[:n_leaf] = spn.extended.reshape(-1)[idx]
+        if n_g:
+            xs = np.where(missing, 0.0, x).astype(np.float64)[:, spn.gauss_var].T
+            z = (xs - spn.gauss_mean[:, None]) * np.exp(-spn.gauss_log_std)[:, None]
+            vals = -0.5 * z * z - (spn.gauss_log_std + HALF_LOG_2PI)[:, None]
+            inputs[n_leaf : n_leaf + n_g] = np.where(missing[:, spn.gauss_var].T, 0.0, vals)
+        if len(self.bag_var) and batch:
+            picked = self.bag_table[codes[:, self.bag_var] + self.bag_base]  # (batch, bag rows, width)
+            sums = np.add.reduceat(picked, self.bag_starts, axis=1).reshape(batch, -1)
+            inputs[n_leaf + n_g :] = sums[:, self.block_slot].T
+        free = self.free.run(inputs)
+        if not self.root_in_spine:
+            return np.repeat(free[self.root_row][:, None], copies, axis=1)
+        shared = np.tile(free[self.spine_reads], (1, copies))  # column c * batch + b
+        cls = np.repeat(spn.cat_log_probs[self.class_leaves, :copies], batch, axis=1)
+        out = self.spine.run(np.concatenate([shared, cls], 0))
+        return out[self.root_row].reshape(copies, batch).T
 
 
 class NumpyPolicy:
@@ -149,7 +352,12 @@ class NumpyPolicy:
                 f"{source}: expected 3600 pixel variables + class variable, got num_vars={self.spn.num_vars}, "
                 f"class_var={self.class_var}"
             )
+        if self.num_classes > self.spn.max_categories:
+            raise PolicyFormatError(
+                f"{source}: {self.num_classes} classes but the leaf tables hold {self.spn.max_categories} values"
+            )
         self.num_levels = num_levels(self.method)
+        self.spn.plan(self.class_var)
 
     def predict(self, frames: np.ndarray) -> np.ndarray:
         """Class posterior ``(batch, num_classes)`` for uint8 BGR frames ``(batch, 45, 80, 3)``."""
@@ -158,11 +366,8 @@ class NumpyPolicy:
     def predict_with_evidence(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Class posterior ``(batch, num_classes)`` and log P(frame) ``(batch,)`` (class summed out)."""
         pixels = preprocess(frames, self.method, self.legacy_gray)
-        batch, c = pixels.shape[0], self.num_classes
         rows = np.insert(pixels, self.class_var, 0, axis=1)
-        rows = np.repeat(rows, c, axis=0)
-        rows[:, self.class_var] = np.tile(np.arange(c), batch)
-        joint = self.spn.log_value(rows).reshape(batch, c)
+        joint = self.spn.class_log_joint(rows, self.class_var, self.num_classes)
         top = joint.max(axis=1, keepdims=True)
         p = np.exp(joint - top)
         total = p.sum(axis=1, keepdims=True)
@@ -178,4 +383,3 @@ def load_npz(path: str | Path) -> NumpyPolicy:
     except (OSError, ValueError) as exc:
         raise PolicyFormatError(f"{path}: cannot read as a numpy .npz archive ({exc})") from None
     return NumpyPolicy(arrays, str(path))
-

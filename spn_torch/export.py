@@ -36,22 +36,18 @@ from spn_torch.network import CompiledSPN
 ARRAYS_SCHEMA = "spn_torch.arrays/1"
 
 
-def logical_children(spn: CompiledSPN) -> list[np.ndarray]:
-    """Per layer (``spn.layers`` order), its child rows mapped to public columns (same shape as the rows).
+def public_children(spn: CompiledSPN) -> list[np.ndarray]:
+    """Per layer (``spn.layers`` order), its child rows as public columns (same shape as the rows).
 
-    Free layers index the free-stage buffer, spine layers the spine buffer (see
-    :mod:`spn_torch.network`); both map onto the public layout, where column 0 is log 1.
+    Free layers index the free-stage buffer, whose rows are the public columns; spine layers
+    index the spine buffer (see :mod:`spn_torch.network`), mapped back here. Column 0 is log 1.
     """
-    of_phys = np.full(spn.num_physical, -1, dtype=np.int64)
-    of_phys[spn.physical_of_logical.cpu().numpy()] = np.arange(spn.num_columns)
-    spine_in = of_phys[spn.spine_inputs.cpu().numpy()]
-    of_spine = np.concatenate([spine_in, of_phys[spn.num_free :]])
+    spine_in = spn.spine_inputs.cpu().numpy()
+    of_spine = np.concatenate([spine_in, spn.num_free + np.arange(spn.num_spine_nodes)])
     out = []
-    num_free_layers = len(spn.free_layers)
     for i, layer in enumerate(spn.layers):
-        table = of_phys if i < num_free_layers else of_spine
-        rows = layer.child if layer.kind == "sum" else layer.edges()[0]
-        out.append(table[rows.cpu().numpy()])
+        rows = (layer.child if layer.kind == "sum" else layer.edges()[0]).cpu().numpy()
+        out.append(rows if i < len(spn.free_layers) else of_spine[rows])
     return out
 
 
@@ -71,7 +67,7 @@ def spn_arrays(spn: CompiledSPN) -> dict[str, np.ndarray]:
         "gauss_log_std": arr(spn.gaussian.log_std),
         "num_layers": np.array(len(spn.layers), dtype=np.int64),
     }
-    for i, (layer, child) in enumerate(zip(spn.layers, logical_children(spn))):
+    for i, (layer, child) in enumerate(zip(spn.layers, public_children(spn))):
         out[f"layer{i}_num_nodes"] = np.array(layer.num_nodes, dtype=np.int64)
         # the public layout has a constant column 0 in front; the exported layout has none
         if layer.kind == "sum":

@@ -387,6 +387,46 @@ class CompiledSPN(nn.Module):
         return self._backtrack(free, spine, False)[2]
 
     @torch.jit.export
+    def discriminative_mpe_counts(self, x: Tensor, class_var: int) -> List[Tensor]:
+        """MPE edge counts with the class observed minus those with the class unobserved.
+
+        ``x`` holds labels in column ``class_var`` (other negative entries are missing). Equal
+        to ``mpe_counts(x)`` minus ``mpe_counts(x with the class column at -1)``; with the
+        compiled class variable the free stage is shared by both trees and backtracked once
+        with signed memberships (backtracking is linear in them).
+        """
+        if class_var != self.class_var or not self.has_spine:
+            hidden = x.clone()
+            hidden[:, class_var] = -1
+            return [a - b for a, b in zip(self.mpe_counts(x, None), self.mpe_counts(hidden, None))]
+        missing, free, spine = self._stages(x, None, Semiring.MAX_PRODUCT, True)
+        best = self.categorical.extended.index_select(0, self.spine_class_leaves).narrow(1, self.categorical.max_categories + 1, 1)
+        hidden = self._spine(free, Semiring.MAX_PRODUCT, best.expand(best.shape[0], x.shape[0]), 1)
+        seen_obs, counts_obs = self._spine_backtrack(spine, 1.0)
+        seen_hid, counts_hid = self._spine_backtrack(hidden, -1.0)
+        free_active = torch.zeros_like(free)
+        add_rows_(free_active, self.spine_inputs, seen_obs + seen_hid)
+        out: List[Tensor] = []
+        for layer in self.free_top_down:
+            free_active, c = layer.backtrack(free, free_active, False)
+            if c.numel() > 0:
+                out.append(c)
+        out.reverse()
+        return out + [a + b for a, b in zip(counts_obs, counts_hid)]
+
+    def _spine_backtrack(self, spine: Tensor, sign: float) -> Tuple[Tensor, List[Tensor]]:
+        """MPE backtrack of a spine buffer from root membership ``sign``: (input memberships, counts in order)."""
+        active = torch.zeros_like(spine)
+        active[-1] = sign
+        counts: List[Tensor] = []
+        for layer in self.spine_top_down:
+            active, c = layer.backtrack(spine, active, False)
+            if c.numel() > 0:
+                counts.append(c)
+        counts.reverse()
+        return active.narrow(0, 0, self.num_spine_inputs), counts
+
+    @torch.jit.export
     def sample(self, x: Tensor, missing: Optional[Tensor] = None) -> Tensor:
         """Ancestral sampling of the missing variables given the observed ones.
 

@@ -17,7 +17,7 @@ SEEDS = st.integers(0, 10_000)
 def make(seed: int, num_vars: int = 4, share: bool = True, indicator_var: int | None = None):
     rng = np.random.default_rng(seed)
     cats = [int(k) for k in rng.integers(2, 4, size=num_vars)]
-    graph = random_spn(rng, num_vars, cats, depth=3, share=share, indicator_var=indicator_var)
+    graph = random_spn(cats, rng, depth=3, sum_children=(2, 3), share=share, indicator_var=indicator_var, leaf_mixtures=False)
     return graph, cats, compile_spn(graph, torch.float64)
 
 

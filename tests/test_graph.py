@@ -71,7 +71,7 @@ def test_cycle_is_rejected() -> None:
 def test_json_round_trip_keeps_values(tmp_path) -> None:
     rng = np.random.default_rng(4)
     cats = [2, 3, 2, 2]
-    graph = random_spn(rng, 4, cats, depth=3)
+    graph = random_spn(cats, rng, depth=3, sum_children=(2, 3), share=True, leaf_mixtures=False)
     path = tmp_path / "g.json"
     graph.save(path)
     again = Graph.load(path)

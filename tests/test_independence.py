@@ -5,9 +5,8 @@ import pytest
 import torch
 from scipy.stats import chi2_contingency
 
-from spn_torch.structure.independence import (
-    DependencyOracle, GTestCounter, chi2_critical, connected_components, g_statistic_table, g_test, pairwise_g,
-)
+from gtest_reference import g_statistic_table, g_test, pairwise_g
+from spn_torch.structure.independence import DependencyOracle, GTestCounter, chi2_critical, connected_components
 
 
 def _scipy_g(x: np.ndarray, y: np.ndarray) -> tuple[float, int, float]:

@@ -17,7 +17,7 @@ CATS = [2, 3, 2, 3]  # pixels 0..2, class 3
 
 @pytest.fixture(scope="module")
 def tiny():
-    g = random_spn(np.random.default_rng(7), 4, CATS, indicator_var=3)
+    g = random_spn(CATS, 7, sum_children=(2, 3), share=True, indicator_var=3, leaf_mixtures=False)
     return g, compile_spn(g, torch.float64, class_var=3)
 
 
@@ -91,7 +91,7 @@ def test_sensitivity_matches_enumeration(tiny):
 
 
 def test_sensitivity_falls_back_on_indicator_pixels():
-    g = random_spn(np.random.default_rng(2), 4, CATS, indicator_var=0)  # pixel 0 has indicator leaves
+    g = random_spn(CATS, 2, sum_children=(2, 3), share=True, indicator_var=0, leaf_mixtures=False)  # pixel 0 has indicator leaves
     spn = compile_spn(g, torch.float64, class_var=3)
     x = torch.tensor([1, 0, 1])
     fast, _ = insight.sensitivity(spn, x, 3, 3)

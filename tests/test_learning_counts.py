@@ -10,7 +10,7 @@ import torch
 
 from spn_torch import Categorical, Indicator, Product, Sum, compile_graph
 from spn_torch.learning import hard_counts
-from spn_torch.learning.toy import random_spn
+from spn_factory import random_spn
 
 CATS = [3, 2, 2, 3]
 
@@ -59,7 +59,7 @@ def sample_rows(spn, n, seed):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("discriminative", [False, True])
 def test_counts_match_brute_force(seed, discriminative):
-    graph = random_spn(CATS, seed=seed, max_depth=2)
+    graph = random_spn(CATS, seed, depth=2)
     comp = compile_graph(graph, torch.float64)
     x = sample_rows(comp.spn, 12, seed)
     got = hard_counts(comp.spn, x, 0, 3, discriminative)
@@ -96,7 +96,7 @@ def test_counts_on_shared_node_dag():
 
 
 def test_counts_per_node_total_batch_size_at_root():
-    graph = random_spn(CATS, seed=5, max_depth=2)
+    graph = random_spn(CATS, 5, depth=2)
     spn = compile_graph(graph, torch.float64).spn
     x = sample_rows(spn, 20, 5)
     root_layer = hard_counts(spn, x, 0, 3, False)[-1]

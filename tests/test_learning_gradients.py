@@ -11,13 +11,13 @@ from spn_torch.learning.hard import HardLearner
 from spn_torch.learning.model import FullModel
 from spn_torch.learning.soft import SoftLearner
 from spn_torch.learning.weights import all_weights
-from spn_torch.learning.toy import random_spn
+from spn_factory import random_spn
 
 CATS = [3, 2, 3, 2, 2]
 
 
 def make(seed, normalized=True):
-    spn = compile_spn(random_spn(CATS, seed=seed, max_depth=2), torch.float64)
+    spn = compile_spn(random_spn(CATS, seed, depth=2), torch.float64)
     if not normalized:  # scale every weight by a random factor: unnormalized network
         g = torch.Generator().manual_seed(seed)
         with torch.no_grad():

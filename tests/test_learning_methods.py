@@ -4,30 +4,34 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from spn_torch import compile_spn
+from spn_torch import Sum, compile_spn
 from spn_torch.learning import WeightLearningConfig, evaluate, hard_objective, train_weights, weights_valid
-from spn_torch.learning.toy import correlated_problem, random_spn
+from spn_factory import correlated_problem, random_spn, reference_sample
 from spn_torch.learning.weights import all_weights
 
 CATS = [3, 2, 3, 2, 2, 3]
 
 
 def problem(seed=1, n=300):
-    """Rows sampled from a random SPN, and the same structure with other (random) weights."""
-    truth = compile_spn(random_spn(CATS, seed=seed, max_depth=3, concentration=0.5), torch.float64)
-    torch.manual_seed(seed)
-    x = truth.sample(torch.full((n, truth.num_vars), -1.0)).long()
-    spn = compile_spn(random_spn(CATS, seed=seed, max_depth=3, concentration=0.5), torch.float64)
-    g = torch.Generator().manual_seed(100 + seed)
-    with torch.no_grad():
-        for m in spn.sum_layers():
-            m.log_weights.copy_(torch.randn(m.log_weights.shape, generator=g, dtype=torch.float64))
-    spn.normalize_weights()
-    return spn, x
+    """Rows sampled from a random SPN, and the same structure with other (random) weights.
+
+    The rows come from the numpy reference sampler and the other weights are drawn per graph
+    node (softmax of normal log-weights), so neither depends on how the engine under test lays
+    out its layers or spends its random numbers.
+    """
+    x = torch.from_numpy(reference_sample(random_spn(CATS, seed, depth=3, concentration=0.5), n, seed))
+    graph = random_spn(CATS, seed, depth=3, concentration=0.5)
+    rng = np.random.default_rng(100 + seed)
+    for node in graph.nodes:
+        if isinstance(node, Sum):
+            lw = rng.standard_normal(len(node.weights))
+            node.weights = np.exp(lw - lw.max()) / np.exp(lw - lw.max()).sum()
+    return compile_spn(graph, torch.float64), x
 
 
 def own_objective(spn, x, method):
@@ -163,13 +167,11 @@ def test_bad_inputs_name_the_field():
 
 
 def test_huge_steps_keep_every_weight_at_the_floor() -> None:
-    import numpy as np
-    from spn_factory import random_spn as factory_spn
-
     from spn_torch.learning.weights import gradient_step
 
     torch.manual_seed(0)
-    spn = compile_spn(factory_spn(np.random.default_rng(0), 4, [2, 3, 2, 2], depth=3), torch.float32)
+    graph = random_spn([2, 3, 2, 2], 0, depth=3, sum_children=(2, 3), share=True, leaf_mixtures=False)
+    spn = compile_spn(graph, torch.float32)
     for _ in range(20):
         grads = [torch.randn_like(layer.log_weights) * 1e6 for layer in spn.sum_layers()]
         gradient_step(spn, grads, 1.0, 0.0, 1e-6, True)

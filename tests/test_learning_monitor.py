@@ -10,7 +10,7 @@ from torch.utils.tensorboard import SummaryWriter
 from spn_torch import compile_spn
 from spn_torch.learning import WeightLearningConfig, train_weights
 from spn_torch.learning.monitor import network_size
-from spn_torch.learning.toy import correlated_problem
+from spn_factory import correlated_problem
 
 
 def test_tensorboard_tags_and_history(tmp_path):

@@ -9,14 +9,14 @@ from spn_torch import compile_spn
 from spn_torch.learning import WeightLearningConfig, evaluate, hard_counts, soft_objective, train_weights
 from spn_torch.learning.model import FullModel, ReducedModel
 from spn_torch.learning.reduce import reduce_network
-from spn_torch.learning.toy import correlated_problem, random_spn
+from spn_factory import correlated_problem, random_spn
 from spn_torch.learning.weights import all_weights
 
 CATS = [3, 2, 3, 2, 2, 3]
 
 
 def setup(seed):
-    spn = compile_spn(random_spn(CATS, seed=seed, max_depth=3), torch.float64)
+    spn = compile_spn(random_spn(CATS, seed, depth=3), torch.float64)
     torch.manual_seed(seed)
     x = spn.sample(torch.full((40, spn.num_vars), -1.0)).long()
     red = reduce_network(spn, 0)

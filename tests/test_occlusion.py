@@ -48,7 +48,7 @@ def test_saturated_mask():
 
 def test_marginal_posterior_equals_enumeration():
     cats = [2, 3, 2, 3]  # pixels 0..2, class 3
-    g = random_spn(np.random.default_rng(4), 4, cats, indicator_var=3)
+    g = random_spn(cats, 4, sum_children=(2, 3), share=True, indicator_var=3, leaf_mixtures=False)
     spn = compile_spn(g, torch.float64, class_var=3)
     full = all_assignments(cats)
     logp = reference_log_value(g, full)

@@ -63,7 +63,7 @@ def test_roc_auc_extremes_and_sklearn():
 
 def test_log_evidence_is_enumerated_class_sum():
     cats = [2, 3, 2, 3]  # class = variable 3
-    g = random_spn(np.random.default_rng(1), 4, cats, indicator_var=3)
+    g = random_spn(cats, 1, sum_children=(2, 3), share=True, indicator_var=3, leaf_mixtures=False)
     spn = compile_spn(g, torch.float64, class_var=3)
     x = all_assignments(cats[:3])
     rows = np.c_[x, np.zeros(len(x), np.int64)]

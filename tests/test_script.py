@@ -14,7 +14,7 @@ from spn_torch import compile_spn
 def _spn():
     rng = np.random.default_rng(2)
     cats = [3, 2, 3, 2, 3]
-    graph = random_spn(rng, 5, cats, depth=3, indicator_var=4)
+    graph = random_spn(cats, rng, depth=3, sum_children=(2, 3), share=True, indicator_var=4, leaf_mixtures=False)
     return compile_spn(graph), torch.from_numpy(all_assignments(cats))
 
 

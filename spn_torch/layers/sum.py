@@ -55,7 +55,7 @@ class SumLayer(nn.Module):
     def scores(self, values: Tensor) -> Tensor:
         """``(max_children, num_nodes, batch)``: log w_nj + log S_j per child slot."""
         gathered = gather_blocks(values, self.flat_child, self.max_children, self.num_nodes)
-        return gathered + self.log_weights.t().unsqueeze(2)
+        return gathered.add_(self.log_weights.t().unsqueeze(2))  # the gather is a fresh tensor
 
     def forward(self, values: Tensor, semiring: Semiring) -> Tensor:
         """``(num_columns, batch) -> (num_nodes, batch)``: log sum_j w_nj S_j (or max_j)."""
@@ -75,7 +75,11 @@ class SumLayer(nn.Module):
         if noise:
             u = torch.rand_like(s).clamp_(1e-12, 1.0 - 1e-7)
             s = s - torch.log(-torch.log(u))
-        return s.argmax(dim=0)
+        # first maximal slot, via outer-dimension max reductions (torch's argmax over the
+        # outer dimension is far slower): rank slot j as max_children - j where it is maximal
+        hit = s == s.amax(dim=0, keepdim=True)
+        rank = torch.arange(self.max_children, 0, -1, device=s.device).view(-1, 1, 1)
+        return self.max_children - (hit * rank).amax(dim=0)
 
     def backtrack(self, values: Tensor, active: Tensor, noise: bool) -> Tuple[Tensor, Tensor]:
         """Top-down pass: the chosen child of every active sum node becomes active.

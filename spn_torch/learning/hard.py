@@ -31,11 +31,9 @@ def hide_class(x: Tensor, class_var: int) -> Tensor:
 def hard_counts(spn: CompiledSPN, x: Tensor, class_var: int, num_classes: int, discriminative: bool) -> List[Tensor]:
     """Per sum layer ``(num_nodes, max_children)`` counts c (or c_obs - c_unobs when discriminative)."""
     labels_of(x, class_var, num_classes)
-    observed = spn.mpe_counts(x)
-    if not discriminative:
-        return observed
-    hidden = spn.mpe_counts(hide_class(x, class_var))
-    return [a - b for a, b in zip(observed, hidden)]
+    if discriminative:
+        return spn.discriminative_mpe_counts(x, class_var)
+    return spn.mpe_counts(x)
 
 
 @torch.no_grad()
