@@ -2,7 +2,12 @@
 
     python benchmarks/bench_latency.py --policy outputs/.../policy.pt      # a trained policy (+ its .npz)
     python benchmarks/bench_latency.py --edges 250000                      # a random LearnSPN-shaped policy
+    python benchmarks/bench_latency.py --graph net.json                    # a q4 policy around a saved graph
     python benchmarks/bench_latency.py --policy p.pt --edges 250000 --rounds 7 --batch 256
+
+``--graph`` compiles the saved graph (class = last variable) with this checkout's engine, so
+the same network can be timed on two checkouts (A/B); ``--save-graph DIR`` writes the random
+networks of ``--edges`` there as JSON for that.
 
 Each figure is the median over ``--rounds`` rounds (the machine is shared): a round of
 single-frame calls reports the median call time, a round of batched calls the time per frame of
@@ -31,23 +36,21 @@ import torch  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "benchmarks"))
+sys.path.insert(0, str(REPO / "tests"))
 
 from deploy.runtime import load_policy  # noqa: E402
 
 
-def synthetic_policy(edges: int, folder: Path) -> Path:
-    """Export a q4 SPN policy around a random LearnSPN-shaped network of about ``edges`` edges."""
-    from synthetic_networks import lane_like_graph
-
+def graph_policy(graph, name: str, folder: Path) -> Path:
+    """Export a q4 SPN policy (``policy.pt`` + ``.npz``) around ``graph`` (class = variable 3600)."""
     from spn_torch import compile_spn
     from spn_torch.lane.policy import SPNPolicy, export_policy, policy_metadata
     from spn_torch.lane.preprocess import Preprocess
 
     pre = Preprocess("q4")
-    spn = compile_spn(lane_like_graph(target_edges=edges), class_var=3600).eval()
-    policy = SPNPolicy(pre, spn, policy_metadata(pre, "spn", {"synthetic_edges": edges}))
-    path, _ = export_policy(policy, folder / f"synthetic_{edges}.pt")
+    spn = compile_spn(graph, class_var=3600).eval()
+    policy = SPNPolicy(pre, spn, policy_metadata(pre, "spn", {"benchmark_network": name}))
+    path, _ = export_policy(policy, folder / f"{name}.pt")
     return path
 
 
@@ -114,6 +117,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", type=Path, action="append", default=[], help="policy.pt (its .npz is used too)")
     p.add_argument("--edges", type=int, nargs="*", default=[], help="random policies of about this many edges")
+    p.add_argument("--graph", type=Path, action="append", default=[], help="saved Graph JSON to wrap in a q4 policy")
+    p.add_argument("--save-graph", type=Path, help="write the --edges networks here as JSON")
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--calls", type=int, default=100, help="single-frame calls per round")
@@ -125,8 +130,18 @@ def main() -> None:
     frames, _ = make_dataset(args.batch, seed=123)
     paths = list(args.policy)
     tmp = Path(tempfile.mkdtemp(prefix="bench_latency_"))
+    from spn_torch import Graph
+
     for e in args.edges:
-        paths.append(synthetic_policy(e, tmp))
+        from spn_factory import lane_like_graph
+
+        graph = lane_like_graph(target_edges=e)
+        if args.save_graph:
+            args.save_graph.mkdir(parents=True, exist_ok=True)
+            graph.save(args.save_graph / f"random_{e}.json")
+        paths.append(graph_policy(graph, f"random_{e}", tmp))
+    for g in args.graph:
+        paths.append(graph_policy(Graph.load(g), g.stem, tmp))
     print(f"torch {torch.__version__}, numpy {np.__version__}, {platform.machine()}, 1 thread, "
           f"load {os.getloadavg()[0]:.2f}, {time.strftime('%Y-%m-%d %H:%M')}")
     print(f"| policy | edges | runtime | single ms/frame | batch {args.batch} ms/frame | batch speed-up | aten ops |")

@@ -74,12 +74,16 @@ class SumLayer(nn.Module):
         s = self.scores(values)
         if noise:
             u = torch.rand_like(s).clamp_(1e-12, 1.0 - 1e-7)
-            s = s - torch.log(-torch.log(u))
-        # first maximal slot, via outer-dimension max reductions (torch's argmax over the
-        # outer dimension is far slower): rank slot j as max_children - j where it is maximal
-        hit = s == s.amax(dim=0, keepdim=True)
-        rank = torch.arange(self.max_children, 0, -1, device=s.device).view(-1, 1, 1)
-        return self.max_children - (hit * rank).amax(dim=0)
+            s.sub_(torch.log(-torch.log(u)))
+        # running first-maximum over the child slots: element-wise on (nodes, batch), no
+        # (children, nodes, batch) temporaries (torch's argmax over the outer dimension is slow)
+        best = s[0].clone()
+        slot = torch.zeros(best.shape, dtype=torch.int32, device=best.device)
+        for j in range(1, self.max_children):
+            better = s[j] > best
+            best = torch.maximum(best, s[j])
+            slot.masked_fill_(better, j)
+        return slot.long()
 
     def backtrack(self, values: Tensor, active: Tensor, noise: bool) -> Tuple[Tensor, Tensor]:
         """Top-down pass: the chosen child of every active sum node becomes active.
@@ -97,7 +101,7 @@ class SumLayer(nn.Module):
         node = torch.arange(self.num_nodes, device=slot.device).unsqueeze(1)
         flat_slot = (slot * self.num_nodes + node).reshape(-1)
         chosen = self.flat_child.index_select(0, flat_slot).view(slot.shape)
-        mine = active.narrow(0, self.offset, self.num_nodes).clone()
+        mine = active.narrow(0, self.offset, self.num_nodes).clone()  # scatter_add_ refuses an aliased source
         counts = torch.zeros(self.max_children * self.num_nodes, dtype=active.dtype, device=active.device)
         counts = counts.index_add(0, flat_slot, mine.reshape(-1)).view(self.max_children, self.num_nodes)
         active.scatter_add_(0, chosen, mine)
