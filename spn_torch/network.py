@@ -142,14 +142,29 @@ class CompiledSPN(nn.Module):
         k = self.categorical.max_categories
         if x.dtype != torch.long:
             x = x.long()
-        obs = x.masked_fill(missing, 0)
-        if self.categorical.num_leaves > 0 and obs.numel() > 0:
-            top = obs.max() if self.all_categorical else obs.index_select(1, self.check_vars).max()
+        if self.categorical.num_leaves > 0 and x.numel() > 0:
             if torch.jit.is_scripting():
-                torch._assert(int(top) < k, "categorical value outside the leaf tables (max_categories)")
-            else:  # eager and torch.export (an exported graph keeps the check as an op)
-                torch._assert_async(top < k, "categorical value outside the leaf tables (max_categories)")
-        return obs.masked_fill(missing, k + 1 if semiring == Semiring.MAX_PRODUCT else k)
+                top = int(self._categorical_max(x).max())
+                if top >= k:  # rare: look again without the masked entries, which may hold anything
+                    top = int(self._categorical_max(torch.where(missing, torch.zeros_like(x), x)).max())
+                torch._assert(top < k, "categorical value outside the leaf tables (max_categories)")
+            else:
+                self._check_codes(x, missing, k)
+        return x.masked_fill(missing, k + 1 if semiring == Semiring.MAX_PRODUCT else k)
+
+    def _categorical_max(self, x: Tensor) -> Tensor:
+        return x if self.all_categorical else x.index_select(1, self.check_vars)
+
+    @torch.jit.unused
+    def _check_codes(self, x: Tensor, missing: Tensor, k: int) -> None:
+        """Eager / ``torch.export`` version of the range check (no data-dependent branch while exporting)."""
+        if torch.compiler.is_compiling():
+            top = self._categorical_max(torch.where(missing, torch.zeros_like(x), x)).max()
+        else:
+            top = self._categorical_max(x).max()
+            if bool(top >= k):
+                top = self._categorical_max(torch.where(missing, torch.zeros_like(x), x)).max()
+        torch._assert_async(top < k, "categorical value outside the leaf tables (max_categories)")
 
     def _free(self, x: Tensor, missing: Tensor, semiring: Semiring, fast: bool, skip_class: bool) -> Tensor:
         """The free-stage buffer ``(num_free, batch)``.

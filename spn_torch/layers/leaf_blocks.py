@@ -68,6 +68,7 @@ class LeafBlocks(nn.Module):
             -(-len(scope) // CHUNK) == self.num_chunks // max(self.num_groups, 1) for scope in groups)
         self.width: int = width
         self.bag_length: int = len(bag_var)
+        self.bag_in_order: bool = bag_var == list(range(len(bag_var)))  # read a prefix of the codes
         self.identity_slots: bool = bool((block_slot == np.arange(self.num_blocks)).all() and
                                          self.num_groups * width == self.num_blocks)
         self.register_buffer("bag_var", torch.tensor(bag_var, dtype=torch.long))
@@ -93,11 +94,16 @@ class LeafBlocks(nn.Module):
         ``codes`` are the leaf-table codes (value, or ``K`` / ``K + 1`` for a missing variable).
         """
         batch = codes.shape[0]
+        if self.bag_in_order:
+            picked = codes.narrow(1, 0, self.bag_length)
+        elif batch == 1:
+            picked = codes.view(-1).index_select(0, self.bag_var).unsqueeze(0)
+        else:
+            picked = codes.index_select(1, self.bag_var)
+        idx = (picked + self.bag_base).view(-1)
         if batch == 1:
-            idx = codes.view(-1).index_select(0, self.bag_var) + self.bag_base
             starts = self.offsets
         else:
-            idx = (codes.index_select(1, self.bag_var) + self.bag_base).view(-1)
             starts = ((torch.arange(batch, device=codes.device) * self.bag_length).unsqueeze(1) + self.offsets).view(-1)
         out, _, _, _ = torch.embedding_bag(self.table, idx, starts, False, 0, False, None, False)
         if self.num_chunks > self.num_groups:
