@@ -11,7 +11,7 @@ networks of ``--edges`` there as JSON for that.
 
 Each figure is the median over ``--rounds`` rounds (the machine is shared): a round of
 single-frame calls reports the median call time, a round of batched calls the time per frame of
-a ``--batch``-frame call. Frames are rendered (``spn_torch.lane.render.make_dataset``), so
+one ``--batch``-frame call. Frames are rendered (``spn_torch.lane.render.make_dataset``), so
 preprocessing sees realistic images. One torch thread; numpy runs single-threaded too
 (set ``OMP_NUM_THREADS=1`` before starting for the BLAS pool). Also reported: the number of
 aten ops one scripted single-frame call dispatches (torch profiler, top-level ops only).
@@ -54,9 +54,9 @@ def graph_policy(graph, name: str, folder: Path) -> Path:
     return path
 
 
-def rounds_median(fn, rounds: int, calls: int) -> float:
+def rounds_median(fn, rounds: int, calls: int, warmup: int = 5) -> float:
     """Median over ``rounds`` of the median seconds of ``calls`` calls of ``fn``."""
-    for _ in range(5):
+    for _ in range(warmup):
         fn()
     meds = []
     for _ in range(rounds):
@@ -92,8 +92,7 @@ def measure(path: Path, frames: np.ndarray, rounds: int, calls: int) -> dict:
     policy = load_policy(path)
     one = frames[:1].copy()
     single = rounds_median(lambda: policy.predict(one), rounds, calls)
-    batch_calls = max(1, min(5, calls // 20))
-    batched = rounds_median(lambda: policy.predict(frames), rounds, batch_calls) / len(frames)
+    batched = rounds_median(lambda: policy.predict(frames), rounds, 1, warmup=1) / len(frames)
     out = {"runtime": policy.runtime, "single_ms": 1e3 * single, "batched_ms": 1e3 * batched,
            "speedup": single / batched}
     if policy.runtime == "torch":

@@ -276,7 +276,7 @@ class _Plan:
         groups: dict[tuple, list[int]] = {}
         for b, leaves in enumerate(blocks):
             groups.setdefault(tuple(sorted(spn.cat_var[leaves].tolist())), []).append(b)
-        width = max((len(g) for g in groups.values()), default=1)
+        width = max((len(g) for g in groups.values()), default=1)  # the table is stored slot-major (width, rows)
         bag_var: list[int] = []
         starts: list[int] = []
         table: list[np.ndarray] = []
@@ -293,7 +293,7 @@ class _Plan:
         self.bag_var = np.array(bag_var, dtype=np.intp)
         self.bag_base = np.arange(len(bag_var), dtype=np.intp) * k1
         self.bag_starts = np.array(starts, dtype=np.intp)
-        self.bag_table = np.concatenate(table) if table else np.zeros((0, width))
+        self.bag_table = np.ascontiguousarray((np.concatenate(table) if table else np.zeros((0, width))).T)  # (width, rows)
         self.block_slot = slot
 
     def run(self, x: np.ndarray, codes: np.ndarray, missing: np.ndarray, copies: int) -> np.ndarray:
@@ -311,8 +311,8 @@ class _Plan:
             vals = -0.5 * z * z - (spn.gauss_log_std + HALF_LOG_2PI)[:, None]
             inputs[n_leaf : n_leaf + n_g] = np.where(missing[:, spn.gauss_var].T, 0.0, vals)
         if len(self.bag_var) and batch:
-            picked = self.bag_table[codes[:, self.bag_var] + self.bag_base]  # (batch, bag rows, width)
-            sums = np.add.reduceat(picked, self.bag_starts, axis=1).reshape(batch, -1)
+            picked = np.take(self.bag_table, codes[:, self.bag_var] + self.bag_base, axis=1)  # (width, batch, bag rows)
+            sums = np.add.reduceat(picked, self.bag_starts, axis=2).transpose(1, 2, 0).reshape(batch, -1)
             inputs[n_leaf + n_g :] = sums[:, self.block_slot].T
         free = self.free.run(inputs)
         if not self.root_in_spine:

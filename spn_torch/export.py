@@ -23,7 +23,10 @@ key                        shape / dtype          meaning
 =========================  =====================  ==========================================
 
 Columns of the value buffer: categorical leaves, Gaussian leaves, then each layer in order;
-the root is the last column. A missing variable gives log 1 = 0 at its leaves.
+the root is the last column. A missing variable gives log 1 = 0 at its leaves. These are the
+module's public columns without the constant column 0 (the spine layers, which index their own
+buffer inside the module, are mapped back to public columns by :func:`public_children`). The
+schema is unchanged by the node-major layout: files written before it load and evaluate the same.
 """
 
 from __future__ import annotations
