@@ -189,7 +189,8 @@ def compile_graph(
     spine_row[cls] = len(free_rows) + np.arange(len(cls))
     build(spine_ids, spine_row, len(free_rows) + len(cls), spine_layers, sum_slots)
     blocks = [[leaf_index[c] for c in kids[i]] for i in first_ids] if fused else None
-    categorical = CategoricalLeafLayer(cat_var, table, num_needed, num_class, blocks)
+    block_rows = [int(row[i]) for i in first_ids] if fused else None
+    categorical = CategoricalLeafLayer(cat_var, table, num_needed, num_class, blocks, block_rows)
     spn = CompiledSPN(
         graph.num_vars, categorical, gaussian, free_layers, torch.from_numpy(num_categories), class_var,
         spine_layers=spine_layers,

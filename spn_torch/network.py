@@ -76,7 +76,7 @@ class CompiledSPN(nn.Module):
         self.gaussian = gaussian
         self.fused: bool = bool(categorical.has_blocks)
         if self.fused:
-            assert layers[0].kind == "product" and layers[0].num_nodes == categorical.blocks.num_blocks, (
+            assert layers[0].kind == "product" and layers[0].num_nodes == categorical.num_blocks, (
                 "fused leaf blocks must be the first free layer"
             )
         self.layers = nn.ModuleList(list(layers) + spine_layers)
@@ -190,7 +190,7 @@ class CompiledSPN(nn.Module):
             buf.narrow(0, self.gauss_offset, self.gaussian.num_leaves).copy_(values)
         if fast:
             if self.fused:
-                buf.narrow(0, self.first_offset, cat.blocks.num_blocks).copy_(cat.blocks(codes))
+                cat.write_blocks(buf, codes)
             for layer in self.free_rest:
                 layer.write(buf, semiring)
         else:

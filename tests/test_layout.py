@@ -88,7 +88,7 @@ def test_numpy_runtime_matches_torch_float64(seed: int) -> None:
 def test_fused_blocks_equal_the_product_layer() -> None:
     graph = lane_like_graph(num_pixels=60, levels=4, target_edges=2_000, seed=1)
     spn = compile_spn(graph, torch.float64, class_var=60)
-    assert spn.fused and spn.categorical.blocks.num_blocks == spn.free_layers[0].num_nodes
+    assert spn.fused and spn.categorical.num_blocks == spn.free_layers[0].num_nodes
     x = torch.from_numpy(np.random.default_rng(0).integers(0, 4, (7, 61)))
     x[:, 60] %= 3  # the class has 3 values
     x[2, :30] = -1
@@ -102,16 +102,22 @@ def test_fused_blocks_equal_the_product_layer() -> None:
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_long_products_keep_precision(dtype) -> None:
-    # two scopes of very different sizes: chunked bags summed in float64
+    # two scopes of very different sizes (per-variable rows, bucketed sums)
     rng = np.random.default_rng(0)
     leaves = [Categorical(v, rng.dirichlet([1.0] * 4)) for v in range(3600)]
     small = [Categorical(v, rng.dirichlet([1.0] * 4)) for v in range(3600, 3603)]
     root = Product([Product(leaves), Product(small)])
     spn = compile_spn(Graph(root), dtype)
-    assert spn.fused and not spn.categorical.blocks.uniform_chunks
+    assert spn.fused
     x = torch.from_numpy(rng.integers(0, 4, (3, 3603)))
     expected = reference_log_value(Graph(root), x.numpy())
     np.testing.assert_allclose(spn(x).detach().numpy(), expected, rtol=2e-7 if dtype == torch.float32 else 1e-12)
+    # one scope shared by four blocks (group tables, chunked bags)
+    wide = Sum([Product([Categorical(v, rng.dirichlet([1.0] * 4)) for v in range(3600)]) for _ in range(4)], [0.25] * 4)
+    spn = compile_spn(Graph(wide), dtype)
+    assert type(spn.categorical.blocks[0]).__name__ == "LeafBlocks"
+    expected = reference_log_value(Graph(wide), x[:, :3600].numpy())
+    np.testing.assert_allclose(spn(x[:, :3600]).detach().numpy(), expected, rtol=2e-7 if dtype == torch.float32 else 1e-12)
 
 
 @pytest.mark.parametrize("batch", [0, 1])

@@ -9,7 +9,8 @@ the log-value of a missing variable under sum-product (0) and under max-product 
 best log-probability). The network turns its input into *codes* (the value, or ``K`` /
 ``K + 1`` where missing), so missing values and the semiring cost nothing at the leaves.
 Products whose children are all categorical leaves can also be read straight from the codes
-by the owned :class:`~spn_torch.layers.leaf_blocks.LeafBlocks` (``blocks``).
+by the owned :class:`~spn_torch.layers.leaf_blocks.LeafBlocks` tables (``blocks``, one per
+width class).
 
 Leaf order (chosen by the compiler): leaves that fast passes must write (``num_needed``: they
 have a parent other than a fused block) come first, the class variable's leaves last among
@@ -25,11 +26,14 @@ from __future__ import annotations
 
 from typing import List, Optional
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
-from spn_torch.layers.leaf_blocks import LeafBlocks
+from spn_torch.layers.leaf_blocks import LeafBlocks, RowBlocks, width_classes
 from spn_torch.semiring import Semiring, missing_fill
+
+WIDE: int = 4  # blocks sharing a scope from which LeafBlocks' group tables pay off
 
 
 class CategoricalLeafLayer(nn.Module):
@@ -41,10 +45,11 @@ class CategoricalLeafLayer(nn.Module):
         num_needed: leaves written by fast passes (default: all).
         num_class: how many of those (the last ones) are class-variable leaves.
         block_leaves: leaves of each fused block (see :class:`LeafBlocks`), or None.
+        block_rows: buffer row of each fused block.
     """
 
     def __init__(self, var: Tensor, log_probs: Tensor, num_needed: int = -1, num_class: int = 0,
-                 block_leaves: Optional[List[List[int]]] = None) -> None:
+                 block_leaves: Optional[List[List[int]]] = None, block_rows: Optional[List[int]] = None) -> None:
         super().__init__()
         assert var.dim() == 1 and log_probs.dim() == 2 and log_probs.shape[0] == var.shape[0], (
             f"var {tuple(var.shape)} and log_probs {tuple(log_probs.shape)} disagree"
@@ -59,7 +64,16 @@ class CategoricalLeafLayer(nn.Module):
         self.log_probs = nn.Parameter(log_probs.clone(), requires_grad=False)
         self.register_buffer("extended", torch.zeros(self.num_leaves, self.max_categories + 2, dtype=log_probs.dtype))
         self.has_blocks: bool = bool(block_leaves)
-        self.blocks = LeafBlocks(block_leaves or [], var.numpy(), self.max_categories, log_probs.dtype)
+        block_leaves = block_leaves or []
+        rows = np.asarray(block_rows if block_rows is not None else range(len(block_leaves)), dtype=np.int64)
+        self.num_blocks: int = len(block_leaves)
+        # wide groups (many blocks per scope): one table row per (scope variable, value) and group;
+        # narrow ones: one row per variable, then fixed bags (see leaf_blocks)
+        self.blocks = nn.ModuleList([
+            (LeafBlocks if max(len(g) for g in groups) >= WIDE else RowBlocks)(
+                groups, block_leaves, rows, var.numpy(), self.max_categories, log_probs.dtype)
+            for groups in width_classes(block_leaves, var.numpy())
+        ])
         self._table_version: int = -1
         self.refresh()
 
@@ -69,7 +83,8 @@ class CategoricalLeafLayer(nn.Module):
         with torch.no_grad():
             lp = self.log_probs.detach()
             self.extended.copy_(torch.cat([lp, torch.zeros_like(lp[:, :1]), lp.amax(dim=1, keepdim=True)], 1))
-            self.blocks.refresh(self.extended)
+            for blocks in self.blocks:
+                blocks.refresh(self.extended)
         if not torch.jit.is_scripting():
             self._table_version = self._current_version()
 
@@ -88,6 +103,11 @@ class CategoricalLeafLayer(nn.Module):
     def __prepare_scriptable__(self) -> "CategoricalLeafLayer":
         self.refresh()
         return self
+
+    def write_blocks(self, buf: Tensor, codes: Tensor) -> None:
+        """Write every fused block's value into its row of ``buf`` from codes ``(batch, num_vars)``."""
+        for blocks in self.blocks:
+            blocks.write(buf, codes)
 
     def write(self, buf: Tensor, offset: int, codes_t: Tensor, count: int, semiring: Semiring) -> None:
         """Write the log-values of the first ``count`` leaves into ``buf[offset : offset + count]``.
