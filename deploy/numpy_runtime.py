@@ -7,9 +7,9 @@ in evaluation order, root last. Everything is evaluated in float64.
 At load the runtime compiles the arrays into a plan (:class:`_Plan`), as the torch engine does:
 
 * values are node-major, ``(rows, batch)``, so each layer gathers whole rows;
-* products whose children are all categorical leaves ("blocks") are grouped by scope and read
-  straight from the codes: one row gather from a per-group table and one ``np.add.reduceat``
-  per pass, without writing the leaves;
+* products whose children are all categorical leaves ("blocks") and whose scope at least four
+  blocks share are grouped by scope and read straight from the codes: one gather from a
+  per-group table and one ``np.add.reduceat`` per pass, without writing the leaves;
 * for the class posterior, the nodes whose scope holds the class variable (the *spine*) are
   evaluated once per class value over copies of the rows they read, everything else once per
   frame. Other products use ``np.add.reduceat`` over children sorted by parent, sums a stable
@@ -31,6 +31,7 @@ from deploy.spec import PolicyFormatError, check_metadata
 ARRAYS_SCHEMA = "spn_torch.arrays/1"
 HALF_LOG_2PI = 0.9189385332046727
 LOG_PAD = -1.0e30
+WIDE = 4  # blocks sharing a scope from which a group table pays off
 
 
 def _key(arrays: dict, key: str, source: str) -> np.ndarray:
@@ -206,19 +207,25 @@ class _Plan:
             dep[cols] = hit
             edges.append((cols, kid, par))
             col += n
-        # blocks: free products of categorical leaves
-        is_block = np.zeros(total, dtype=bool)
-        blocks: list[np.ndarray] = []
+        # blocks: free products of categorical leaves whose scope at least WIDE blocks share
+        # (narrower ones stay products over their leaves: a group table would be mostly padding)
+        found: list[tuple[int, np.ndarray]] = []
         for (cols, kid, par), (kind, n, _, _) in zip(edges, spn.layers):
             if kind != "product":
                 continue
             leafy = np.ones(n, dtype=bool)
             np.logical_and.at(leafy, par, is_cat[kid])
-            for c in cols[leafy & ~dep[cols]]:
-                is_block[c] = True
             order = np.argsort(par, kind="stable")
             groups = np.split(kid[order], np.cumsum(np.bincount(par, minlength=n))[:-1])
-            blocks.extend(groups[i] for i in np.flatnonzero(leafy & ~dep[cols]))
+            found.extend((int(cols[i]), groups[i]) for i in np.flatnonzero(leafy & ~dep[cols]))
+        share: dict[tuple, int] = {}
+        for _, leaves in found:
+            key = tuple(sorted(spn.cat_var[leaves].tolist()))
+            share[key] = share.get(key, 0) + 1
+        chosen = [(c, leaves) for c, leaves in found if share[tuple(sorted(spn.cat_var[leaves].tolist()))] >= WIDE]
+        is_block = np.zeros(total, dtype=bool)
+        is_block[[c for c, _ in chosen]] = True
+        blocks = [leaves for _, leaves in sorted(chosen, key=lambda t: t[0])]
         block_cols = np.flatnonzero(is_block)
         needed = np.zeros(total, dtype=bool)  # read by a node that is not a block
         for cols, kid, par in edges:
