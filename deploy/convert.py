@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from deploy.catalog import read_catalog, write_atomic
+from deploy.spec import ROW_LENGTH
 
 
 def split_indices(n: int, fractions: tuple[float, float, float], rng: np.random.Generator | None) -> list[np.ndarray]:
@@ -36,11 +37,11 @@ def convert(sessions: list[Path], out: Path, fractions=(0.8, 0.1, 0.1), shuffle:
         frames, labels, report = read_catalog(session)
         print(report, file=sys.stderr)
         for name, idx in zip(parts, split_indices(len(labels), fractions, rng)):
-            parts[name].append((frames[idx].reshape(len(idx), 10800), labels[idx]))
+            parts[name].append((frames[idx].reshape(len(idx), ROW_LENGTH), labels[idx]))
     out.mkdir(parents=True, exist_ok=True)
     counts = {}
     for name, chunks in parts.items():
-        data = np.concatenate([c[0] for c in chunks]) if chunks else np.zeros((0, 10800), np.uint8)
+        data = np.concatenate([c[0] for c in chunks]) if chunks else np.zeros((0, ROW_LENGTH), np.uint8)
         labels = np.concatenate([c[1] for c in chunks]) if chunks else np.zeros(0, np.int64)
         for suffix, arr in (("data", data.astype(np.uint8)), ("labels", labels.astype(np.int64))):
             buf = io.BytesIO()

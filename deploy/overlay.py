@@ -12,7 +12,7 @@ import os
 import cv2
 import numpy as np
 
-ACTIONS = ("UP", "LEFT", "RIGHT")
+from deploy.spec import ACTIONS
 _COLORS = ((0, 200, 0), (0, 160, 255), (255, 120, 0))
 
 

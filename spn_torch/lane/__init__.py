@@ -12,6 +12,4 @@ Frames are uint8 arrays of shape ``(45, 80, 3)`` in BGR order; labels are ``0 = 
 ``1 = LEFT``, ``2 = RIGHT``.
 """
 
-FRAME_HEIGHT = 45
-FRAME_WIDTH = 80
-LABEL_NAMES = ("up", "left", "right")
+from deploy.spec import FRAME_HEIGHT, FRAME_WIDTH, LABEL_NAMES  # noqa: F401 - the contract, defined once

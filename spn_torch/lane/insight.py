@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-ACTIONS = ("UP", "LEFT", "RIGHT")
+from deploy.spec import ACTIONS
 
 
 def _class_rows(num_vars: int, class_var: int, num_classes: int, repeat: int = 1) -> Tuple[Tensor, Tensor]:

@@ -17,14 +17,15 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from deploy import spec
+from deploy.spec import NUM_PIXELS
+from deploy.spec import SCHEMA as POLICY_SCHEMA
 from spn_torch.export import spn_arrays
 from spn_torch.lane.preprocess import Preprocess
 from spn_torch.network import CompiledSPN
 
-POLICY_SCHEMA = "spn_torch.policy/1"
-ACTIONS = ["UP", "LEFT", "RIGHT"]
-INPUT_SHAPE = [45, 80, 3]
-NUM_PIXELS = 45 * 80
+ACTIONS = list(spec.ACTIONS)  # JSON lists in the metadata
+INPUT_SHAPE = list(spec.INPUT_SHAPE)
 
 
 def policy_metadata(preprocess: Preprocess, model: str, train_config: Dict[str, Any] | None = None, **extra: Any) -> Dict[str, Any]:
@@ -33,8 +34,8 @@ def policy_metadata(preprocess: Preprocess, model: str, train_config: Dict[str, 
         "schema": POLICY_SCHEMA,
         "actions": ACTIONS,
         "input_shape": INPUT_SHAPE,
-        "input_dtype": "uint8",
-        "channel_order": "BGR",
+        "input_dtype": spec.INPUT_DTYPE,
+        "channel_order": spec.CHANNEL_ORDER,
         "preprocess": preprocess.method,
         "num_levels": int(preprocess.num_levels),
         "legacy_gray": bool(preprocess.legacy_gray),
