@@ -5,8 +5,10 @@
 
 Prints: OOD ROC AUC per shift (SPN log P(x) vs max-softmax), accuracy vs occlusion fraction
 (SPN marginalization, SPN mean imputation, CNN zero-filling), ECE per method, and with
-``--sim`` the Track 2 closed-loop effect of a confidence floor (keep the previous action while
-max P(action | frame) < floor) for each policy.
+``--sim`` the Track 2 closed-loop effect of a confidence floor for each policy: the robot's
+rule, :func:`deploy.decision.decide` (argmax action, speed x ``--slow-factor`` while
+max P(action | frame) < floor). It needs a simulator that applies that rule
+(``SimConfig.decision``, see docs/robot.md "One decision rule").
 """
 
 from __future__ import annotations
@@ -21,30 +23,33 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from probe import format_tables, probe  # noqa: E402
 
 
-def floor_table(policies: list[str], floors: list[float], seeds: int, laps: int) -> str:
+def floor_table(policies: list[str], floors: list[float], seeds: int, laps: int, slow_factor: float) -> str:
     """Track 2 (mountain) runs per policy and confidence floor: finished runs, in-lane %, laps."""
-    from spn_torch.lane.calibration import confidence_floor_policy
+    import dataclasses
+
+    from deploy.decision import DecisionConfig
     from spn_torch.lane.sim import SimConfig, TorchPolicy, simulate
     from spn_torch.lane.sim_tracks import track2
 
+    if "decision" not in {f.name for f in dataclasses.fields(SimConfig)}:
+        raise SystemExit("the simulator does not apply deploy.decision.decide yet (SimConfig has no 'decision' "
+                         "field); see docs/robot.md, 'One decision rule'")
     track = track2()
-    lines = ["Track 2 (mountain), confidence floor: keep the previous action while max P < floor", "",
-             f"| policy | floor | finished ({seeds} seeds) | in lane % | laps | uncertain decisions % |",
-             "|---|---|---|---|---|---|"]
+    lines = [f"Track 2 (mountain), confidence floor: speed x {slow_factor} while max P < floor", "",
+             f"| policy | floor | finished ({seeds} seeds) | in lane % | laps |",
+             "|---|---|---|---|---|"]
     for path in policies:
         base = TorchPolicy.load(Path(path) / "policy.pt")
         for floor in floors:
-            fin, lane, lap, unc = 0, [], [], []
+            fin, lane, lap = 0, [], []
+            decision = DecisionConfig(confidence_floor=floor, slow_factor=slow_factor)
             for seed in range(seeds):
-                pol = confidence_floor_policy(base, floor)
-                res = simulate(track, pol, 0.0, SimConfig(laps=laps, seed=seed, appearance="sample"))
+                res = simulate(track, base, 0.0, SimConfig(laps=laps, seed=seed, appearance="sample", decision=decision))
                 m = res.metrics
                 fin += bool(m.get("finished"))
                 lane.append(m["in_lane_pct"])
                 lap.append(m["laps"])
-                unc.append(100.0 * pol.uncertain / max(1, pol.calls))
-            lines.append(f"| {base.name} | {floor:.2f} | {fin}/{seeds} | {sum(lane) / seeds:.1f} | "
-                         f"{sum(lap) / seeds:.2f} | {sum(unc) / seeds:.1f} |")
+            lines.append(f"| {base.name} | {floor:.2f} | {fin}/{seeds} | {sum(lane) / seeds:.1f} | {sum(lap) / seeds:.2f} |")
     return "\n".join(lines)
 
 
@@ -58,6 +63,7 @@ def main() -> int:
     ap.add_argument("--no-probe", action="store_true", help="only the simulator table")
     ap.add_argument("--sim", action="store_true", help="also run the Track 2 confidence-floor experiment")
     ap.add_argument("--floors", nargs="*", type=float, default=[0.0, 0.5, 0.6, 0.7])
+    ap.add_argument("--slow-factor", type=float, default=0.5, help="speed factor below the floor (0 = stop)")
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--laps", type=int, default=1)
     args = ap.parse_args()
@@ -68,7 +74,7 @@ def main() -> int:
         print(f"\n(probe: {time.perf_counter() - t0:.0f} s)\n")
     if args.sim:
         t1 = time.perf_counter()
-        print(floor_table([p for p in (args.spn, args.cnn) if p], args.floors, args.seeds, args.laps))
+        print(floor_table([p for p in (args.spn, args.cnn) if p], args.floors, args.seeds, args.laps, args.slow_factor))
         print(f"\n(simulator: {time.perf_counter() - t1:.0f} s)")
     return 0
 

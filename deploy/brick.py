@@ -8,17 +8,28 @@ own thread) and ``close`` always turns the motors off before releasing the brick
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass
 from typing import Any
 
-ACTION_NAMES = ("UP", "LEFT", "RIGHT")
+from deploy.spec import LEFT, RIGHT, UP
+
+PORT_NAMES = ("A", "B", "C")
 
 
-@dataclass
+def port_name(name: str) -> str:
+    """``name`` as an NXT output port letter (``A``/``B``/``C``, any case), else ``ValueError``."""
+    letter = str(name).strip().upper()
+    if letter not in PORT_NAMES:
+        raise ValueError(f"motor port must be A, B or C, got {name!r}")
+    return letter
+
+
+@dataclass(frozen=True)
 class MotorConfig:
-    """Motor wiring and powers (NXT power units, -100..100)."""
+    """Motor wiring and powers (NXT power units, -100..100); validated on construction."""
 
     left_port: str = "B"
     right_port: str = "C"
@@ -29,13 +40,27 @@ class MotorConfig:
     reverse: bool = False  # motors mounted so that positive power drives backwards
     brake_on_stop: bool = False  # False: coast (motor idle, as nxt's Motor.idle); True: brake
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "left_port", port_name(self.left_port))
+        object.__setattr__(self, "right_port", port_name(self.right_port))
+        if self.left_port == self.right_port:
+            raise ValueError(f"left and right motor ports are both {self.left_port!r}")
+        for name in ("forward_power", "turn_power"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not -100 <= v <= 100:
+                raise ValueError(f"{name} must be an integer power in -100..100, got {v!r}")
+        for name in ("inner_ratio", "outer_ratio"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or not -1.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be a share of the turn power in [-1, 1], got {v!r}")
+
     def powers(self, action: int, scale: float = 1.0) -> tuple[int, int]:
         """``(left, right)`` integer powers for ``action`` scaled by ``scale`` (0 = stopped)."""
-        if action == 0:
+        if action == UP:
             left = right = float(self.forward_power)
-        elif action == 1:
+        elif action == LEFT:
             left, right = self.turn_power * self.inner_ratio, self.turn_power * self.outer_ratio
-        elif action == 2:
+        elif action == RIGHT:
             left, right = self.turn_power * self.outer_ratio, self.turn_power * self.inner_ratio
         else:
             raise ValueError(f"action must be 0 (UP), 1 (LEFT) or 2 (RIGHT), got {action!r}")
@@ -112,7 +137,7 @@ def _port(name: str):
     try:
         return nxt.motor.Port[name.upper()]
     except KeyError:
-        raise ValueError(f"motor port must be A, B or C, got {name!r}") from None
+        raise ValueError(f"motor port must be A, B or C, got {name!r}") from None  # nxt without this port
 
 
 class MotorDrive(Drive):
@@ -158,11 +183,11 @@ class MotorDrive(Drive):
 
     def _stop(self) -> None:
         super()._stop()
-        first_error = None
-        for port in self.ports:  # try both even if one fails
+        first_error: BaseException | None = None
+        for port in self.ports:  # try every port whatever the one before raised (KeyboardInterrupt too)
             try:
                 self._off(port)
-            except Exception as exc:
+            except BaseException as exc:  # noqa: BLE001 - re-raised once every port was tried
                 first_error = first_error or exc
         if first_error is not None:
             raise first_error
@@ -190,7 +215,7 @@ class MailboxDrive(MotorDrive):
         self.codes = codes
 
     def _command(self, action: int, scale: float) -> tuple:
-        if action not in (0, 1, 2):
+        if action not in (UP, LEFT, RIGHT):
             raise ValueError(f"action must be 0, 1 or 2, got {action!r}")
         return ("byte", self.codes[3] if scale <= 0 else self.codes[action])
 

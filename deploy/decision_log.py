@@ -1,8 +1,10 @@
 """Per-decision log: JSON lines (default) or CSV, chosen by the file suffix, flushed per row.
 
 Fields: ``t`` (unix time of the command), ``frame`` (camera sequence number), ``p_up``,
-``p_left``, ``p_right``, ``action`` (UP/LEFT/RIGHT), ``scale`` (power factor after the
-confidence rule, 0 = stopped), ``latency_ms`` (frame taken -> command sent), ``policy_ms``,
+``p_left``, ``p_right``, ``action`` (UP/LEFT/RIGHT), ``scale`` (power factor from
+:func:`deploy.decision.decide`, 0 = stopped), ``reason`` (``confident``, ``unsure``,
+``unfamiliar``, ``unsure+unfamiliar``), ``log_px`` (log P(frame) or empty), ``unfamiliar``
+(below the OOD threshold), ``latency_ms`` (frame taken -> command sent), ``policy_ms``,
 ``frame_age_ms`` (capture -> frame taken), ``label`` (recorded label in replay, else empty).
 """
 
@@ -13,8 +15,8 @@ import json
 from pathlib import Path
 from typing import IO
 
-FIELDS = ("t", "frame", "p_up", "p_left", "p_right", "action", "scale", "log_px", "unfamiliar", "latency_ms", "policy_ms",
-          "frame_age_ms", "label")
+FIELDS = ("t", "frame", "p_up", "p_left", "p_right", "action", "scale", "reason", "log_px", "unfamiliar", "latency_ms",
+          "policy_ms", "frame_age_ms", "label")
 
 
 class DecisionLog:

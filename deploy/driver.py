@@ -1,45 +1,58 @@
-"""The decision loop: latest frame -> policy -> command, with the safety rules.
+"""The decision loop: latest frame -> policy -> :func:`deploy.decision.decide` -> command.
 
-Per decision: take the newest camera frame, run ``policy.predict`` on it, pick the most
-probable action, apply the confidence rule (below ``confidence_floor`` the power is scaled by
-``slow_factor``; 0 stops), send the command (it holds until the next one) and log the row.
+Per decision: take the newest camera frame, run the policy on it (with log P(frame) when an
+OOD threshold is known), let :func:`~deploy.decision.decide` turn the probabilities into an
+action and a power scale (argmax, confidence floor, OOD gate with patience -- the same rule the
+simulator uses), send the command (it holds until the next one) and log the row.
 
 Stops (motors off, brick released, :class:`~deploy.spec.ExitCode` returned) on: quit key,
-SIGINT/SIGTERM (checked between decisions; a command is never sent after the signal), any
-exception, the camera giving no fresh frame for ``camera_timeout`` s, the end of a replay.
-A watchdog thread turns the motors off when no fresh decision came for ``decision_timeout``
-s (a slow or hung policy); the next decision drives again.
+SIGINT/SIGTERM (checked between decisions; a command is never sent after the signal; a second
+one interrupts a hung policy at once), any exception, a policy answer that is not 3
+probabilities, the camera giving no fresh frame for ``camera_timeout`` s, the end of a replay.
+A watchdog thread turns the motors off when no fresh decision came for ``decision_timeout`` s
+(a slow or hung policy); the next decision drives again. The shutdown itself runs with
+signals deferred (:mod:`deploy.shutdown`) and tries every motor port whatever raises.
 """
 
 from __future__ import annotations
 
+import math
 import signal
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
+from deploy.decision import DecisionConfig, DecisionState, InvalidPolicyOutput, decide
 from deploy.decision_log import DecisionLog
+from deploy.shutdown import signals_deferred
 from deploy.spec import ACTIONS, ExitCode
 
 
-@dataclass
+@dataclass(frozen=True)
 class SafetyConfig:
-    """Safety limits (seconds, probabilities)."""
+    """The loop's limits (seconds) and the decision rule's settings (:class:`DecisionConfig`).
+
+    ``decision.ood_threshold`` None: the policy metadata's ``ood_threshold`` is used.
+    """
 
     camera_timeout: float = 1.0  # no fresh frame for this long: stop and exit CAMERA_STALLED
-    decision_timeout: float = 0.5  # no fresh decision for this long: motors off until the next
-    confidence_floor: float = 0.0  # max posterior below this: scale power by slow_factor
-    slow_factor: float = 0.5  # 0 = stop while unsure
+    decision_timeout: float = 0.5  # no fresh decision for this long: motors off until the next (0 = off)
     max_decisions: int = 0  # 0 = unlimited
-    ood_action: str = "ignore"  # frame flagged unfamiliar (log P(frame) below the threshold): ignore/slow/stop
-    ood_threshold: float | None = None  # None: the policy metadata's ood_threshold
+    decision: DecisionConfig = field(default_factory=DecisionConfig)
 
     def __post_init__(self) -> None:
-        if self.ood_action not in ("ignore", "slow", "stop"):
-            raise ValueError(f"ood_action must be ignore, slow or stop, got {self.ood_action!r}")
+        for name in ("camera_timeout", "decision_timeout"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or (name == "camera_timeout" and v == 0):
+                raise ValueError(f"{name} must be a {'positive' if name == 'camera_timeout' else 'non-negative'} "
+                                 f"number of seconds, got {v!r}")
+        if isinstance(self.max_decisions, bool) or not isinstance(self.max_decisions, int) or self.max_decisions < 0:
+            raise ValueError(f"max_decisions must be an integer >= 0, got {self.max_decisions!r}")
+        if not isinstance(self.decision, DecisionConfig):
+            raise ValueError(f"decision must be a DecisionConfig, got {type(self.decision).__name__}")
 
 
 class Watchdog:
@@ -103,17 +116,23 @@ class Driver:
         self.agree = 0
         self.labelled = 0
         self.flagged = 0
-        threshold = self.safety.ood_threshold
-        if threshold is None:
-            threshold = getattr(policy, "metadata", {}).get("ood_threshold")
-        self.ood_threshold = None if threshold is None else float(threshold)
-        self.use_evidence = self.ood_threshold is not None and hasattr(policy, "predict_with_evidence")
+        self.config = self.safety.decision.with_metadata(getattr(policy, "metadata", {}) or {})
+        self.state = DecisionState()
+        self.use_evidence = self.config.ood_threshold is not None and hasattr(policy, "predict_with_evidence")
+        self._stopping = False
+        self._raised = False
+
+    @property
+    def ood_threshold(self) -> float | None:
+        return self.config.ood_threshold
 
     # ---------------------------------------------------------------- signals
     def _on_signal(self, signum, _frame) -> None:
-        if self.signal_code is not None:  # second signal: leave now (finally still stops motors)
+        if self.signal_code is None:
+            self.signal_code = ExitCode.SIGINT if signum == signal.SIGINT else ExitCode.SIGTERM
+        elif not (self._stopping or self._raised):  # second signal: leave a hung decision now (once)
+            self._raised = True
             raise KeyboardInterrupt
-        self.signal_code = ExitCode.SIGINT if signum == signal.SIGINT else ExitCode.SIGTERM
 
     def _install_signals(self) -> dict:
         saved = {}
@@ -123,43 +142,41 @@ class Driver:
         return saved
 
     # ---------------------------------------------------------------- loop
-    def decide(self, frame) -> dict:
-        """One decision on ``frame``; returns the log row (the command is sent unless a signal came)."""
-        t0 = time.perf_counter()
+    def _predict(self, frame) -> tuple[np.ndarray, float | None]:
         log_px = None
         try:
             if self.use_evidence:  # one pass gives the posterior and log P(frame)
                 probs, evidence = self.policy.predict_with_evidence(frame.image[None])
-                log_px = None if evidence is None else float(np.asarray(evidence).reshape(-1)[0])
+                log_px = None if evidence is None else float(np.asarray(evidence, dtype=np.float64).reshape(-1)[0])
             else:
                 probs = self.policy.predict(frame.image[None])
-            probs = np.asarray(probs, dtype=np.float64).reshape(-1)
         except Exception as exc:
             raise PolicyError(f"policy raised {type(exc).__name__}: {exc}") from exc
+        return probs, log_px
+
+    def decide(self, frame) -> dict:
+        """One decision on ``frame``; returns the log row (the command is sent unless a signal came)."""
+        t0 = time.perf_counter()
+        probs, log_px = self._predict(frame)
         t1 = time.perf_counter()
-        if probs.shape != (3,) or not np.all(np.isfinite(probs)):
-            raise PolicyError(f"policy returned {probs!r}, expected 3 finite probabilities")
-        action = int(np.argmax(probs))
-        scale = 1.0 if probs[action] >= self.safety.confidence_floor else self.safety.slow_factor
-        unfamiliar = log_px is not None and log_px < self.ood_threshold
-        if unfamiliar:
-            self.flagged += 1
-            if self.safety.ood_action == "slow":
-                scale = min(scale, self.safety.slow_factor)
-            elif self.safety.ood_action == "stop":
-                scale = 0.0
+        try:
+            command, self.state = decide(probs, log_px, self.state, self.config)
+        except InvalidPolicyOutput as exc:
+            raise PolicyError(str(exc)) from exc
+        self.flagged += command.unfamiliar
         if self.signal_code is not None:
             raise _Interrupted
         try:
-            self.drive.send(action, scale)
+            self.drive.send(command.action, command.scale)
         except Exception as exc:
             raise BrickError(f"{type(exc).__name__}: {exc}") from exc
         t2 = time.perf_counter()
+        p = np.asarray(probs, dtype=np.float64).reshape(-1)
         return {
             "t": time.time(), "frame": frame.seq,
-            "p_up": float(probs[0]), "p_left": float(probs[1]), "p_right": float(probs[2]),
-            "action": ACTIONS[action], "scale": scale,
-            "log_px": log_px, "unfamiliar": bool(unfamiliar),
+            "p_up": float(p[0]), "p_left": float(p[1]), "p_right": float(p[2]),
+            "action": command.name, "scale": command.scale, "reason": command.reason,
+            "log_px": log_px, "unfamiliar": command.unfamiliar,
             "latency_ms": (t2 - t0) * 1e3, "policy_ms": (t1 - t0) * 1e3,
             "frame_age_ms": max(0.0, (time.monotonic() - frame.t) * 1e3 - (t2 - t0) * 1e3),
             "label": ACTIONS[frame.label] if frame.label is not None else "",
@@ -223,16 +240,18 @@ class Driver:
 
     def run(self) -> ExitCode:
         """Run until a stop condition; motors are off and the brick released on every path."""
-        saved = self._install_signals()
-        watchdog = Watchdog(self.safety.decision_timeout, self.drive.stop).start()
         code = ExitCode.ERROR
+        saved: dict = {}
+        watchdog = Watchdog(self.safety.decision_timeout, self.drive.stop)
         try:
+            saved = self._install_signals()
+            watchdog.start()
             code = self._loop_guarded(watchdog)
         except KeyboardInterrupt:
             code, self.reason = ExitCode.SIGINT, "interrupted"
         finally:
-            watchdog.stop()
-            code = self._shutdown(code)
+            self._stopping = True  # from here on a signal is recorded, never raised
+            code = self._shutdown(code, watchdog)
             for sig, handler in saved.items():
                 signal.signal(sig, handler)
         return code
@@ -250,19 +269,21 @@ class Driver:
             self.reason = f"{type(exc).__name__}: {exc}"
             return ExitCode.ERROR
 
-    def _shutdown(self, code: ExitCode) -> ExitCode:
-        try:
-            self.drive.close()
-        except Exception as exc:
-            self.reason += f"; motors-off failed: {exc!r}"
-            if code in (ExitCode.OK, ExitCode.ERROR, ExitCode.POLICY_FAILED):
-                code = ExitCode.BRICK_LOST
-        for closer in (self.camera.stop, self.log.close, getattr(self.overlay, "close", None)):
-            if closer is not None:
-                try:
-                    closer()
-                except Exception:
-                    pass
+    def _shutdown(self, code: ExitCode, watchdog: Watchdog) -> ExitCode:
+        """Motors off first (every port, signals deferred), then the watchdog, camera, log, overlay."""
+        with signals_deferred():
+            try:
+                self.drive.close()
+            except BaseException as exc:  # noqa: BLE001 - every path must reach the exit code
+                self.reason += f"; motors-off failed: {exc!r}"
+                if code in (ExitCode.OK, ExitCode.ERROR, ExitCode.POLICY_FAILED):
+                    code = ExitCode.BRICK_LOST
+            for closer in (watchdog.stop, self.camera.stop, self.log.close, getattr(self.overlay, "close", None)):
+                if closer is not None:
+                    try:
+                        closer()
+                    except BaseException:  # noqa: BLE001 - the motors are off; nothing else may stop the exit
+                        pass
         return code
 
 
@@ -271,7 +292,7 @@ class _Interrupted(Exception):
 
 
 class PolicyError(RuntimeError):
-    """The policy raised or returned something that is not 3 finite probabilities."""
+    """The policy raised or returned something that is not 3 probabilities."""
 
 
 class BrickError(RuntimeError):

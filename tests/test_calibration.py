@@ -50,27 +50,3 @@ def test_summary_report_and_diagram(tmp_path):
     assert len(rep["a"]["reliability"]["count"]) == 5
     path = cal.reliability_diagram({"a": (probs, labels), "b": synthetic(500, 3, False)}, tmp_path / "rel.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-
-
-def test_confidence_floor_actions():
-    probs = np.array([[0.2, 0.7, 0.1], [0.4, 0.35, 0.25], [0.1, 0.1, 0.8], [0.34, 0.33, 0.33]])
-    assert cal.confidence_floor_actions(probs, 0.5).tolist() == [1, 1, 2, 2]
-    assert cal.confidence_floor_actions(probs, 0.0).tolist() == [1, 0, 2, 0]
-    assert cal.confidence_floor_actions(probs[1:2], 0.9, initial=2).tolist() == [2]
-
-
-def test_confidence_floor_policy_wraps_sim_policy():
-    sim = pytest.importorskip("spn_torch.lane.sim")
-
-    class Fixed(sim.SimPolicy):
-        def __init__(self):
-            self.answers = iter([[0.1, 0.8, 0.1], [0.4, 0.3, 0.3], [0.1, 0.1, 0.8]])
-            self.name, self.metadata = "fixed", {}
-
-        def __call__(self, frames, poses):
-            return np.array([next(self.answers)])
-
-    pol = cal.confidence_floor_policy(Fixed(), 0.6)
-    outs = [pol(None, np.zeros((1, 3))).argmax() for _ in range(3)]
-    assert outs == [1, 1, 2] and pol.metadata["confidence_floor"] == 0.6
-    assert (pol.calls, pol.uncertain) == (3, 1)

@@ -18,6 +18,7 @@ from test_deploy_support import SHARED, write_policies  # noqa: E402
 from deploy import drive as drive_cli  # noqa: E402
 from deploy.brick import MotorConfig, MotorDrive  # noqa: E402
 from deploy.camera import Camera  # noqa: E402
+from deploy.decision import DecisionConfig  # noqa: E402
 from deploy.decision_log import DecisionLog  # noqa: E402
 from deploy.driver import Driver, SafetyConfig  # noqa: E402
 from deploy.fake_nxt import FakeBackend, FakeSock  # noqa: E402
@@ -116,12 +117,12 @@ def test_camera_stops_delivering() -> None:
 
 
 def test_confidence_floor_slows_or_stops() -> None:
-    d, sock = make(FakePolicy((0.4, 0.35, 0.25)), safety=SafetyConfig(confidence_floor=0.5, slow_factor=0.5,
-                                                                      max_decisions=2))
+    d, sock = make(FakePolicy((0.4, 0.35, 0.25)), safety=SafetyConfig(
+        max_decisions=2, decision=DecisionConfig(confidence_floor=0.5, slow_factor=0.5)))
     assert d.run() == ExitCode.OK
     assert outputs(sock)[:2] == [(1, 30), (2, 30)]
-    d, sock = make(FakePolicy((0.4, 0.35, 0.25)), safety=SafetyConfig(confidence_floor=0.5, slow_factor=0.0,
-                                                                      max_decisions=2))
+    d, sock = make(FakePolicy((0.4, 0.35, 0.25)), safety=SafetyConfig(
+        max_decisions=2, decision=DecisionConfig(confidence_floor=0.5, slow_factor=0.0)))
     assert d.run() == ExitCode.OK
     assert all(p == 0 for _, p in outputs(sock))
 
@@ -168,14 +169,15 @@ class EvidencePolicy(FakePolicy):
 
 
 def test_unfamiliar_frames_slow_or_stop_the_robot(tmp_path: Path) -> None:
-    d, sock = make(EvidencePolicy(), safety=SafetyConfig(ood_action="stop", max_decisions=4), log=tmp_path / "l.csv")
+    d, sock = make(EvidencePolicy(), safety=SafetyConfig(max_decisions=4, decision=DecisionConfig(ood_action="stop")),
+                   log=tmp_path / "l.csv")
     assert d.run() == ExitCode.OK and d.flagged == 2
     powers = [p for _, p in outputs(sock)]
     assert 60 in powers and 0 in powers
     rows = (tmp_path / "l.csv").read_text().splitlines()
     assert "log_px" in rows[0] and rows[2].count("True") == 1
     assert_motors_off(sock)
-    d, sock = make(EvidencePolicy(), safety=SafetyConfig(ood_action="ignore", max_decisions=4))
+    d, sock = make(EvidencePolicy(), safety=SafetyConfig(max_decisions=4, decision=DecisionConfig(ood_action="ignore")))
     assert d.run() == ExitCode.OK and d.flagged == 2
     assert 0 not in [p for _, p in outputs(sock)[:-2]]
 
@@ -197,3 +199,12 @@ def test_numpy_runtime_reports_log_evidence_like_torchscript(tmp_path: Path) -> 
         direct = module(torch.from_numpy(frames)).numpy()
     np.testing.assert_allclose(log_px, expected, rtol=1e-9)
     np.testing.assert_allclose(probs, direct, atol=1e-5)
+
+
+def test_ood_patience_needs_consecutive_unfamiliar_frames() -> None:
+    """EvidencePolicy alternates familiar / unfamiliar frames: with patience 2 the gate never acts."""
+    d, sock = make(EvidencePolicy(), safety=SafetyConfig(
+        max_decisions=6, decision=DecisionConfig(ood_action="stop", ood_patience=2)))
+    assert d.run() == ExitCode.OK and d.flagged == 3
+    assert 0 not in [p for _, p in outputs(sock)[:-2]]
+    assert_motors_off(sock)

@@ -97,19 +97,6 @@ def test_calibrate_ood_metadata(nb):
         ood.calibrate_threshold([1.0], 1.5)
 
 
-def test_ood_gate_actions():
-    gate = ood.OODGate(-10.0, ood.OODGateConfig(action="slow", slow_factor=0.3, patience=2))
-    assert gate.update(-20.0) == {"flagged": True, "stop": False, "speed_factor": 1.0}
-    assert gate.update(-20.0)["speed_factor"] == 0.3
-    assert gate.update(0.0)["speed_factor"] == 1.0  # a familiar frame releases
-    stop = ood.OODGate.from_metadata({"ood_threshold": 1.0}, ood.OODGateConfig(action="stop"))
-    assert stop.update(0.0)["stop"] and not stop.update(2.0)["stop"]
-    with pytest.raises(KeyError, match="ood_threshold"):
-        ood.OODGate.from_metadata({})
-    with pytest.raises(ValueError, match="action"):
-        ood.OODGateConfig(action="panic")
-
-
 def test_shifted_frames_and_hand():
     for name in ("hand", "no_track"):
         f = ood.shifted_frames(name, 3, seed=5)

@@ -1,5 +1,7 @@
-"""Calibration of P(action | frame): expected calibration error, reliability diagrams, and a
-driver that uses the probabilities (a confidence floor).
+"""Calibration of P(action | frame): expected calibration error and reliability diagrams.
+
+Using the probabilities to drive (the confidence floor) is part of the one decision rule that
+the robot and the simulator share, :func:`deploy.decision.decide` (docs/robot.md).
 
 ECE with equal-width confidence bins: ``sum_b (n_b / n) |acc_b - conf_b|`` where a frame's
 confidence is its top probability and it is correct when the top action is the label.
@@ -88,49 +90,6 @@ def reliability_diagram(predictions: Mapping[str, tuple[np.ndarray, np.ndarray]]
     fig.savefig(path)
     plt.close(fig)
     return path
-
-
-# ------------------------------------------------------------------ using the probabilities
-def confidence_floor_actions(probs: np.ndarray, floor: float, initial: int = 0) -> np.ndarray:
-    """Actions ``(n,)`` of a driver that keeps its previous action while ``max P < floor``.
-
-    ``probs`` ``(n, 3)`` are consecutive decisions; the first uncertain decision keeps ``initial``.
-    (A sequential rule: the scan over decisions is inherent, it is not a hot inference path.)
-    """
-    probs = np.asarray(probs, dtype=np.float64)
-    out = np.empty(len(probs), dtype=np.int64)
-    prev = int(initial)
-    for i, p in enumerate(probs):
-        if p.max() >= floor:
-            prev = int(p.argmax())
-        out[i] = prev
-    return out
-
-
-def confidence_floor_policy(inner: Any, floor: float) -> Any:
-    """Wrap a simulator policy (``spn_torch.lane.sim.SimPolicy``): while its top probability is
-    below ``floor`` it repeats the previous decision (one-hot), otherwise it passes through.
-    ``calls`` and ``uncertain`` count decisions and held ones."""
-    from spn_torch.lane.sim import SimPolicy
-
-    class ConfidenceFloor(SimPolicy):
-        def __init__(self) -> None:
-            self.inner, self.floor, self.prev = inner, float(floor), 0
-            self.calls = self.uncertain = 0
-            self.name = f"{inner.name}+floor{floor:.2f}"
-            self.needs_frame = inner.needs_frame
-            self.metadata = {**dict(inner.metadata), "confidence_floor": float(floor)}
-
-        def __call__(self, frames: np.ndarray | None, poses: np.ndarray) -> np.ndarray:
-            p = np.asarray(self.inner(frames, poses), dtype=np.float64).reshape(1, -1)
-            self.calls += 1
-            if p.max() >= self.floor:
-                self.prev = int(p.argmax())
-                return p
-            self.uncertain += 1
-            return np.eye(p.shape[1])[[self.prev]]
-
-    return ConfidenceFloor()
 
 
 def calibration_report(predictions: Mapping[str, tuple[np.ndarray, np.ndarray]], bins: int = 10) -> Dict[str, Dict[str, Any]]:

@@ -5,7 +5,9 @@ An SPN policy models the joint P(frame, action), so ``log P(frame)`` (the action
 the network size. Frames far from the training distribution (another floor, darkness, a hand
 over the camera, no track in view) get a low score. A threshold is calibrated as a low
 quantile of in-distribution scores and travels with the policy in its metadata
-(:func:`calibrate_ood`); :class:`OODGate` is the driver-side decision (slow down or stop).
+(:func:`calibrate_ood`). What a flagged frame does (slow down or stop, after a patience of
+consecutive frames) is part of the one decision rule of the robot and the simulator,
+:func:`deploy.decision.decide`.
 The usual baseline for a neural policy is the max-softmax score (:func:`max_softmax_scores`).
 
 Score convention everywhere: higher = more familiar (in-distribution).
@@ -13,7 +15,6 @@ Score convention everywhere: higher = more familiar (in-distribution).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Dict, Mapping
 
@@ -96,50 +97,6 @@ def calibrate_ood(policy: Any, frames: np.ndarray, quantile: float = 0.01) -> Di
         "ood_calibration_frames": int(len(scores)),
         "ood_score_median": float(np.median(scores)),
     }
-
-
-@dataclass(frozen=True)
-class OODGateConfig:
-    """Driver reaction to flagged frames: ``action`` is ``slow``, ``stop`` or ``ignore`` (log only);
-    ``patience`` consecutive flagged frames trigger it, one familiar frame releases it."""
-
-    action: str = "slow"
-    slow_factor: float = 0.5
-    patience: int = 1
-
-    def __post_init__(self) -> None:
-        if self.action not in ("slow", "stop", "ignore"):
-            raise ValueError(f"OODGateConfig.action must be 'slow', 'stop' or 'ignore', got {self.action!r}")
-        if not 0.0 <= self.slow_factor <= 1.0:
-            raise ValueError(f"OODGateConfig.slow_factor must be in [0, 1], got {self.slow_factor}")
-        if self.patience < 1:
-            raise ValueError(f"OODGateConfig.patience must be >= 1, got {self.patience}")
-
-
-class OODGate:
-    """Per-decision OOD check for a driver: ``update(score) -> {"flagged", "speed_factor", "stop"}``."""
-
-    def __init__(self, threshold: float, config: OODGateConfig = OODGateConfig()) -> None:
-        self.threshold = float(threshold)
-        self.config = config
-        self.streak = 0
-
-    @classmethod
-    def from_metadata(cls, metadata: Mapping[str, Any], config: OODGateConfig = OODGateConfig()) -> "OODGate":
-        if "ood_threshold" not in metadata:
-            raise KeyError("policy metadata has no 'ood_threshold' (run calibrate_ood after training)")
-        return cls(float(metadata["ood_threshold"]), config)
-
-    def update(self, score: float) -> Dict[str, Any]:
-        flagged = bool(score < self.threshold)
-        self.streak = self.streak + 1 if flagged else 0
-        acting = self.streak >= self.config.patience and self.config.action != "ignore"
-        return {
-            "flagged": flagged,
-            "stop": acting and self.config.action == "stop",
-            "speed_factor": self.config.slow_factor if acting and self.config.action == "slow" else (
-                0.0 if acting else 1.0),
-        }
 
 
 # ------------------------------------------------------------------ shifted frames
