@@ -3,8 +3,9 @@
 Sources (``open_source(spec)``): an integer device index or a video file
 (``cv2.VideoCapture``), a recording session folder (``catalog.jsonl``, see
 :mod:`deploy.catalog`) or a folder of numbered images (the original robot project's
-layout, labels read from ``<folder>_pickle`` when present). Each has ``read() -> (ok, frame)``,
-``release()``, ``finite`` (a file that ends) and optionally ``labels``.
+layout, labels read from ``<folder>_pickle`` when present, through the restricted loader of
+:mod:`deploy.safe_pickle`: a pickle that refers to any object is refused). Each has
+``read() -> (ok, frame)``, ``release()``, ``finite`` (a file that ends) and optionally ``labels``.
 
 :class:`Camera` reads its source in a thread and keeps only the newest frame, resized to the
 policy input ``(45, 80, 3)`` with ``cv2.resize(img, (80, 45))`` (INTER_LINEAR), as the data
@@ -13,7 +14,6 @@ pipeline did.
 
 from __future__ import annotations
 
-import pickle
 import threading
 import time
 from dataclasses import dataclass
@@ -22,16 +22,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from deploy.spec import LABEL_NAMES
+from deploy.safe_pickle import load_label_pickle
+from deploy.spec import FRAME_HEIGHT, FRAME_WIDTH, LABEL_NAMES
 
 
 def resize_frame(img: np.ndarray) -> np.ndarray:
     """BGR uint8 ``(H, W, 3)`` -> ``(45, 80, 3)`` like the data pipeline (cv2 INTER_LINEAR)."""
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
         raise ValueError(f"camera frame must be uint8 BGR (H, W, 3), got {img.dtype} {img.shape}")
-    if img.shape[:2] == (45, 80):
+    if img.shape[:2] == (FRAME_HEIGHT, FRAME_WIDTH):
         return np.ascontiguousarray(img)
-    return cv2.resize(img, (80, 45))
+    return cv2.resize(img, (FRAME_WIDTH, FRAME_HEIGHT))
 
 
 class VideoSource:
@@ -54,11 +55,6 @@ class VideoSource:
 
     def release(self) -> None:
         self.cap.release()
-
-
-class _RestrictedUnpickler(pickle.Unpickler):
-    def find_class(self, module: str, name: str):  # only plain containers are allowed
-        raise pickle.UnpicklingError(f"refusing to load {module}.{name} from a label pickle")
 
 
 class FolderSource:
@@ -94,9 +90,7 @@ class FolderSource:
     def _pickle_labels(path: Path) -> dict:
         if not path.exists():
             return {}
-        with open(path, "rb") as f:
-            data = _RestrictedUnpickler(f).load()
-        return {str(k): str(v) for k, v in data.items()} if isinstance(data, dict) else {}
+        return {str(k): str(v) for k, v in load_label_pickle(path).items()}  # RefusedPickle names the file
 
     def read(self) -> tuple[bool, np.ndarray | None]:
         count = len(self._frames) if self._frames is not None else len(self.paths)

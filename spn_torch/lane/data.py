@@ -6,14 +6,15 @@ Two formats:
   (uint8 ``(n, 10800)``, each row a ``45x80x3`` BGR frame flattened row-major) and
   ``{split}_labels.npy`` (ints 0/1/2, shape ``(n,)`` or ``(n, 1)``);
 * recordings in the original robot project's layout: ``<recording>/<session>/<i>.png``
-  plus ``<recording>/<session>_pickle`` (a pickle of ``{str(i): 'up'|'left'|'right'}``).
+  plus ``<recording>/<session>_pickle`` (a pickle of ``{str(i): 'up'|'left'|'right'}``),
+  read with the robot's restricted loader (:func:`deploy.safe_pickle.load_label_pickle`): a
+  pickle that refers to any object or callable is refused, never run.
 
 Every error on bad input is a :class:`DataError` (a ``ValueError``) naming the file.
 """
 
 from __future__ import annotations
 
-import pickle
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
@@ -21,12 +22,13 @@ from typing import Mapping
 import cv2
 import numpy as np
 
+from deploy.safe_pickle import RefusedPickle, load_label_pickle
+from deploy.spec import INPUT_SHAPE, LABEL_NAMES, ROW_LENGTH
 from spn_torch.lane.preprocess import resize_frame
 
 SPLITS = ("train", "valid", "test")
-ROW_LENGTH = 45 * 80 * 3
-LABELS = {"up": 0, "left": 1, "right": 2}
-CLASS_NAMES = ("up", "left", "right")
+LABELS = {name: i for i, name in enumerate(LABEL_NAMES)}
+CLASS_NAMES = LABEL_NAMES
 _PNG_END = b"IEND\xaeB`\x82"
 
 
@@ -73,13 +75,13 @@ def _check_labels(labels: np.ndarray, path: Path | str) -> np.ndarray:
 def _check_data(data: np.ndarray, path: Path | str) -> np.ndarray:
     if data.dtype != np.uint8:
         raise DataError(f"{path}: data must be uint8, got dtype {data.dtype}")
-    if data.ndim == 4 and data.shape[1:] == (45, 80, 3):
+    if data.ndim == 4 and data.shape[1:] == INPUT_SHAPE:
         return data
     if data.ndim != 2 or data.shape[1] != ROW_LENGTH:
         raise DataError(
             f"{path}: data rows must have length {ROW_LENGTH} (a 45x80x3 frame), got shape {data.shape}"
         )
-    return data.reshape(-1, 45, 80, 3)
+    return data.reshape(-1, *INPUT_SHAPE)
 
 
 def load_npy_split(directory: str | Path, split: str, mmap: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -187,15 +189,15 @@ def read_image(path: Path) -> tuple[np.ndarray | None, str]:
     return img, ""
 
 
+class RefusedLabelPickle(DataError):
+    """A label pickle refused by the restricted loader (it refers to objects/code) or unreadable."""
+
+
 def _session_items(pickle_path: Path) -> dict:
     try:
-        with open(pickle_path, "rb") as fh:
-            table = pickle.load(fh)
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError) as exc:
-        raise DataError(f"{pickle_path}: cannot read label pickle ({exc})") from None
-    if not isinstance(table, dict):
-        raise DataError(f"{pickle_path}: label pickle must hold a dict, got {type(table).__name__}")
-    return table
+        return load_label_pickle(pickle_path)
+    except RefusedPickle as exc:  # the message names the file and what it referred to
+        raise RefusedLabelPickle(str(exc)) from None
 
 
 def _sort_key(key: object) -> tuple:
@@ -213,7 +215,8 @@ def load_pi_car_recording(
     :func:`~spn_torch.lane.preprocess.resize_frame`. Items with an unknown label (e.g.
     ``'down'``), a missing frame or an empty/truncated/unreadable image are skipped and
     listed in the report; with ``on_missing='error'`` they raise :class:`DataError`.
-    Note: pickles can execute code; only load recordings you trust.
+    A label pickle that refers to any object or callable is refused
+    (:class:`RefusedLabelPickle`) without running anything.
     """
     if on_missing not in ("skip", "error"):
         raise ValueError(f"on_missing must be 'skip' or 'error', got {on_missing!r}")
@@ -232,7 +235,9 @@ def load_pi_car_recording(
             img_path = session / f"{key}.png"
             label = table[key]
             reason = ""
-            if label not in LABELS:
+            if any(c in str(key) for c in "/\\\0") or str(key) in ("", ".", ".."):
+                reason = f"frame name {str(key)!r} would leave the session folder"
+            elif label not in LABELS:
                 reason = f"unknown label {label!r}"
             else:
                 img, reason = read_image(img_path)
@@ -244,7 +249,7 @@ def load_pi_car_recording(
             frames.append(resize_frame(img))
             labels.append(LABELS[label])
     report.loaded = len(frames)
-    out = np.stack(frames) if frames else np.zeros((0, 45, 80, 3), np.uint8)
+    out = np.stack(frames) if frames else np.zeros((0, *INPUT_SHAPE), np.uint8)
     return out, np.asarray(labels, dtype=np.int64), report
 
 
