@@ -2,7 +2,10 @@
 
 Modules (each imports only the standard library, numpy, cv2, nxt and -- lazily -- torch):
 
-* :mod:`deploy.spec` -- the policy contract (actions, input shape, schema) and exit codes.
+* :mod:`deploy.spec` -- the contract (actions, frame shape, pixel/class indices, policy schema)
+  and the exit codes; ``spn_torch.lane`` imports it too.
+* :mod:`deploy.decision` -- the one decision rule (argmax, confidence floor, OOD gate with
+  patience, power scale), shared with the simulator.
 * :mod:`deploy.numpy_preprocess` -- frame preprocessing in numpy, bit-exact with the policy's.
 * :mod:`deploy.numpy_runtime` -- evaluator of ``policy.npz`` (compiled SPN arrays) in numpy.
 * :mod:`deploy.runtime` -- :func:`load_policy`: ``policy.pt`` (TorchScript) or ``policy.npz``.
@@ -12,7 +15,10 @@ Modules (each imports only the standard library, numpy, cv2, nxt and -- lazily -
 * :mod:`deploy.overlay` -- probabilities and action drawn on the camera view.
 * :mod:`deploy.keys` -- teleoperation key handling and the terminal key reader.
 * :mod:`deploy.catalog` -- the crash-safe recording format (writer and reader).
+* :mod:`deploy.safe_pickle` -- the restricted loader of label pickles (no code from data files).
+* :mod:`deploy.shutdown` -- motors off with signals deferred, every port tried.
 * :mod:`deploy.driver` -- the decision loop with its safety rules.
+* :mod:`deploy.cli_common` -- option parsing/validation, opening camera and brick.
 * :mod:`deploy.drive`, :mod:`deploy.record`, :mod:`deploy.convert` -- command-line tools.
 
 See ``docs/robot.md``.

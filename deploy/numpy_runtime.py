@@ -13,6 +13,7 @@ the class variable (column ``class_var``) set to 0, 1, 2 and normalizes (softmax
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -175,7 +176,7 @@ def load_npz(path: str | Path) -> NumpyPolicy:
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # truncated / bit-flipped archives too
         raise PolicyFormatError(f"{path}: cannot read as a numpy .npz archive ({exc})") from None
     return NumpyPolicy(arrays, str(path))
 

@@ -35,6 +35,7 @@ class TorchPolicy:
         self._torch = torch
         self.module = module
         self.metadata = metadata
+        self.has_evidence = hasattr(module, "probs_and_evidence")  # SPN policies give log P(frame)
         if threads:
             torch.set_num_threads(threads)
 
@@ -90,13 +91,18 @@ def load_policy(path: str | Path, threads: int | None = None) -> Policy:
     if not path.is_file():
         raise PolicyFormatError(f"{path}: policy file not found")
     suffix = path.suffix.lower()
-    if suffix in (".pt", ".ts", ".pth"):
-        return load_torchscript(path, threads)
-    if suffix == ".npz":
-        from deploy.numpy_runtime import load_npz
+    if suffix not in (".pt", ".ts", ".pth", ".npz"):
+        raise PolicyFormatError(f"{path}: unknown policy suffix {suffix!r}; expected .pt (TorchScript) or .npz (numpy)")
+    try:
+        if suffix == ".npz":
+            from deploy.numpy_runtime import load_npz
 
-        return load_npz(path)
-    raise PolicyFormatError(f"{path}: unknown policy suffix {suffix!r}; expected .pt (TorchScript) or .npz (numpy)")
+            return load_npz(path)
+        return load_torchscript(path, threads)
+    except PolicyFormatError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a corrupt file (truncated zip, bad CRC, odd arrays) is a bad policy
+        raise PolicyFormatError(f"{path}: corrupt or inconsistent policy file ({type(exc).__name__}: {exc})") from None
 
 
 def describe(policy: Policy) -> str:
