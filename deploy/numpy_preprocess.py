@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from deploy.spec import INPUT_SHAPE, NUM_PIXELS
+
 VALID_METHODS = (
     ["none", "binarize"] + [f"q{n}" for n in range(2, 8)] + ["eq"] + [f"q{n}_eq" for n in range(2, 8)]
 )
@@ -55,9 +57,14 @@ def gaussian_blur5(gray: np.ndarray) -> np.ndarray:
     return (out + 128) >> 8
 
 
+def _flat(gray: np.ndarray) -> np.ndarray:
+    """``(batch, ...)`` -> ``(batch, pixels)``; an empty batch stays ``(0, pixels)``."""
+    return gray.reshape(gray.shape[0], int(np.prod(gray.shape[1:], dtype=np.int64)))
+
+
 def histogram256(gray: np.ndarray) -> np.ndarray:
     """Per-image 256-bin histogram: int64 ``(batch, ...)`` -> ``(batch, 256)``."""
-    flat = gray.reshape(gray.shape[0], -1)
+    flat = _flat(gray)
     offsets = (np.arange(flat.shape[0], dtype=np.int64) * 256)[:, None]
     counts = np.bincount((flat + offsets).ravel(), minlength=256 * flat.shape[0])
     return counts.reshape(flat.shape[0], 256).astype(np.int64)
@@ -92,7 +99,7 @@ def equalize_hist(gray: np.ndarray) -> np.ndarray:
     constant = denom == 0
     scale = np.float32(255.0) / np.where(constant, np.float32(1.0), denom)
     lut = np.clip(np.round((cdf - h_min).astype(np.float32) * scale), 0, 255).astype(np.int64)
-    flat = gray.reshape(gray.shape[0], -1)
+    flat = _flat(gray)
     mapped = np.where(constant, flat, np.take_along_axis(lut, flat, axis=1))
     return mapped.reshape(gray.shape)
 
@@ -103,7 +110,7 @@ def preprocess(frames: np.ndarray, method: str, legacy_gray: bool = False) -> np
     frames = np.asarray(frames)
     if frames.dtype != np.uint8:
         raise ValueError(f"preprocess expects uint8 frames (batch, 45, 80, 3), got dtype {frames.dtype}")
-    if frames.ndim != 4 or frames.shape[1:] != (45, 80, 3):
+    if frames.ndim != 4 or frames.shape[1:] != INPUT_SHAPE:
         raise ValueError(f"preprocess expects frames of shape (batch, 45, 80, 3) BGR, got {frames.shape}")
     gray = to_gray(frames, legacy_gray)
     if kind == "binarize":
@@ -113,4 +120,4 @@ def preprocess(frames: np.ndarray, method: str, legacy_gray: bool = False) -> np
         if equalize:
             gray = equalize_hist(gray)
         out = gray >> (8 - bits)
-    return out.reshape(frames.shape[0], 3600)
+    return out.reshape(frames.shape[0], NUM_PIXELS)

@@ -27,9 +27,8 @@ from torch import nn
 # The method names are a contract with the robot's numpy runtime and are defined once there
 # (spn_torch.lane may import deploy, never the other way round); re-exported here.
 from deploy.numpy_preprocess import VALID_METHODS, num_levels, parse_method
-
-FRAME_SHAPE = (45, 80, 3)
-NUM_PIXELS = 45 * 80
+from deploy.spec import FRAME_HEIGHT, FRAME_WIDTH, NUM_PIXELS  # noqa: F401 - NUM_PIXELS re-exported
+from deploy.spec import INPUT_SHAPE as FRAME_SHAPE  # noqa: F401 - re-exported for callers
 
 
 def to_gray(frames: torch.Tensor, legacy_gray: bool = False) -> torch.Tensor:
@@ -69,8 +68,8 @@ def gaussian_blur5(gray: torch.Tensor) -> torch.Tensor:
 
 
 def histogram256(gray: torch.Tensor) -> torch.Tensor:
-    """Per-image 256-bin histogram: int64 ``(batch, ...)`` -> int64 ``(batch, 256)``."""
-    flat = gray.reshape(gray.shape[0], -1)
+    """Per-image 256-bin histogram: int64 ``(batch, ...)`` -> int64 ``(batch, 256)`` (empty batch: ``(0, 256)``)."""
+    flat = torch.flatten(gray, 1)
     hist = torch.zeros(flat.shape[0], 256, dtype=torch.int64, device=gray.device)
     return hist.scatter_add_(1, flat, torch.ones_like(flat))
 
@@ -117,7 +116,7 @@ def equalize_hist(gray: torch.Tensor) -> torch.Tensor:
     constant = denom == 0
     scale = torch.full_like(denom, 255.0) / torch.where(constant, torch.ones_like(denom), denom)
     lut = torch.round((cdf - h_min).to(torch.float32) * scale).clamp(0, 255).to(torch.int64)
-    flat = gray.reshape(gray.shape[0], -1)
+    flat = torch.flatten(gray, 1)
     mapped = torch.gather(lut, 1, flat)
     mapped = torch.where(constant, flat, mapped)
     return mapped.reshape(gray.shape)
@@ -164,7 +163,7 @@ class Preprocess(nn.Module):
             if self.equalize:
                 gray = equalize_hist(gray)
             out = gray >> (8 - self.bits)
-        return out.reshape(frames.shape[0], 3600)
+        return torch.flatten(out, 1)  # (batch, 3600), also for an empty batch
 
     def extra_repr(self) -> str:
         return f"method={self.method!r}, num_levels={self.num_levels}"
@@ -181,6 +180,6 @@ def resize_frame(img: np.ndarray) -> np.ndarray:
         raise ValueError(f"resize_frame expects a BGR image (H, W, 3), got shape {img.shape}")
     if img.dtype != np.uint8:
         raise ValueError(f"resize_frame expects uint8, got {img.dtype}")
-    if img.shape[:2] == (45, 80):
+    if img.shape[:2] == (FRAME_HEIGHT, FRAME_WIDTH):
         return np.ascontiguousarray(img)
-    return cv2.resize(img, (80, 45))
+    return cv2.resize(img, (FRAME_WIDTH, FRAME_HEIGHT))
