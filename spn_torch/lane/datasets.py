@@ -3,6 +3,11 @@
 Sources: ``synthetic`` (the embedded renderer), ``npy`` (Moraes-Salvatore folder, balanced
 seeded draws as in the paper's protocol), ``pi_car`` (the original robot project's recordings)
 and ``recording`` (sessions written by ``deploy/record.py``).
+
+Before any learning starts, :func:`load_lane_data` refuses (with a :class:`DataError` naming
+the file or field) an empty train split, a train split holding a single action, and an empty
+test split; count fields (``n_train``, ``n_test``, ``n_valid``, ``tracks``) must be
+non-negative integers.
 """
 
 from __future__ import annotations
@@ -13,10 +18,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from deploy.spec import ACTIONS, INPUT_SHAPE
 from spn_torch.lane.data import DataError, LoadReport, balanced_draw, load_npy_split, load_pi_car_recording
 from spn_torch.lane.render import make_dataset
 
-EMPTY_FRAMES = np.zeros((0, 45, 80, 3), np.uint8)
+EMPTY_FRAMES = np.zeros((0, *INPUT_SHAPE), np.uint8)
 EMPTY_LABELS = np.zeros(0, np.int64)
 
 
@@ -58,31 +64,49 @@ def _require(cfg: Mapping[str, Any], key: str) -> Any:
     return value
 
 
+def count_field(cfg: Mapping[str, Any], key: str, default: int | None, allow_none: bool = False,
+                minimum: int = 0) -> int | None:
+    """``data.<key>`` as an integer >= ``minimum`` (None only when ``allow_none``), else a named DataError."""
+    value = cfg.get(key, default)
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        nullable = " (or null)" if allow_none else ""
+        raise DataError(f"data.{key} must be an integer >= {minimum}{nullable}, got {value!r}")
+    return int(value)
+
+
 def _synthetic(cfg: Mapping[str, Any]) -> LaneData:
     seed = int(cfg.get("seed", 0))
-    tracks = int(cfg.get("tracks", 8))
+    tracks = count_field(cfg, "tracks", 8, minimum=1)
     # disjoint seeds give disjoint procedural tracks for train, test and validation
-    train = make_dataset(int(cfg.get("n_train", 500)), seed=seed * 3 + 1, n_tracks=tracks)
-    test = make_dataset(int(cfg.get("n_test", 500)), seed=seed * 3 + 2, n_tracks=tracks)
-    n_valid = int(cfg.get("n_valid", 0) or 0)
+    train = make_dataset(count_field(cfg, "n_train", 500), seed=seed * 3 + 1, n_tracks=tracks)
+    test = make_dataset(count_field(cfg, "n_test", 500), seed=seed * 3 + 2, n_tracks=tracks)
+    n_valid = count_field(cfg, "n_valid", 0, allow_none=True) or 0
     valid = make_dataset(n_valid, seed=seed * 3 + 3, n_tracks=tracks) if n_valid else (EMPTY_FRAMES, EMPTY_LABELS)
     return LaneData("synthetic", *train, *test, *valid)
 
 
-def _draw(frames: np.ndarray, labels: np.ndarray, n: Any, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def _draw(frames: np.ndarray, labels: np.ndarray, n: int | None, seed: int, where: str) -> tuple[np.ndarray, np.ndarray]:
     if n is None:
         return np.asarray(frames), labels
-    idx = np.sort(balanced_draw(labels, int(n), seed))
+    try:
+        idx = np.sort(balanced_draw(labels, n, seed))
+    except DataError as exc:
+        raise DataError(f"{where}: {exc}") from None
     return np.asarray(frames[idx]), labels[idx]
 
 
 def _npy(cfg: Mapping[str, Any]) -> LaneData:
     root = Path(_require(cfg, "dir"))
     seed = int(cfg.get("seed", 0))
-    train = _draw(*load_npy_split(root, "train"), cfg.get("n_train", 500), seed)
-    test = _draw(*load_npy_split(root, "test"), cfg.get("n_test", 500), seed + 1)
-    n_valid = int(cfg.get("n_valid", 0) or 0)
-    valid = _draw(*load_npy_split(root, "valid"), n_valid, seed + 2) if n_valid else (EMPTY_FRAMES, EMPTY_LABELS)
+    n_train = count_field(cfg, "n_train", 500, allow_none=True)
+    n_test = count_field(cfg, "n_test", 500, allow_none=True)
+    n_valid = count_field(cfg, "n_valid", 0, allow_none=True) or 0
+    train = _draw(*load_npy_split(root, "train"), n_train, seed, f"{root / 'train_labels.npy'} (data.n_train={n_train})")
+    test = _draw(*load_npy_split(root, "test"), n_test, seed + 1, f"{root / 'test_labels.npy'} (data.n_test={n_test})")
+    valid = (_draw(*load_npy_split(root, "valid"), n_valid, seed + 2, f"{root / 'valid_labels.npy'} (data.n_valid={n_valid})")
+             if n_valid else (EMPTY_FRAMES, EMPTY_LABELS))
     return LaneData("npy", *train, *test, *valid)
 
 
@@ -91,8 +115,11 @@ def _split(source: str, frames: np.ndarray, labels: np.ndarray, report: LoadRepo
         raise DataError(f"{cfg.get('dir')}: no usable frames ({report.n_skipped} skipped)")
     rng = np.random.default_rng(int(cfg.get("seed", 0)))
     perm = rng.permutation(len(labels))
-    n_test = int(round(float(cfg.get("test_fraction", 0.3)) * len(labels)))
-    n_valid = min(int(cfg.get("n_valid", 0) or 0), len(labels) - n_test - 1)
+    fraction = cfg.get("test_fraction", 0.3)
+    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0.0 <= fraction < 1.0:
+        raise DataError(f"data.test_fraction must be a number in [0, 1), got {fraction!r}")
+    n_test = int(round(float(fraction) * len(labels)))
+    n_valid = min(count_field(cfg, "n_valid", 0, allow_none=True) or 0, len(labels) - n_test - 1)
     test, valid, train = perm[:n_test], perm[n_test : n_test + n_valid], perm[n_test + n_valid :]
     skipped = [{"path": s.path, "reason": s.reason} for s in report.skipped]
     return LaneData(
@@ -115,9 +142,32 @@ def _recording(cfg: Mapping[str, Any]) -> LaneData:
 SOURCES = {"synthetic": _synthetic, "npy": _npy, "pi_car": _pi_car, "recording": _recording}
 
 
+def _split_origin(cfg: Mapping[str, Any], split: str) -> str:
+    """Where a split's frames come from, for error messages: the file or the config field."""
+    source = cfg.get("source")
+    if source == "npy":
+        return f"{Path(str(cfg.get('dir'))) / f'{split}_labels.npy'} (data.n_{split}={cfg.get(f'n_{split}')!r})"
+    if source in ("pi_car", "recording"):
+        return f"{cfg.get('dir')} ({split} split of data.source={source}, data.test_fraction={cfg.get('test_fraction', 0.3)!r})"
+    return f"data.n_{split}={cfg.get(f'n_{split}')!r} (data.source={source})"
+
+
+def check_splits(data: LaneData, cfg: Mapping[str, Any]) -> LaneData:
+    """Refuse splits no policy can be trained or tested on (:class:`DataError` naming the origin)."""
+    if len(data.train_labels) == 0:
+        raise DataError(f"{_split_origin(cfg, 'train')}: the train split is empty")
+    present = np.unique(np.asarray(data.train_labels))
+    if len(present) < 2:
+        raise DataError(f"{_split_origin(cfg, 'train')}: the train split holds only action {ACTIONS[int(present[0])]} "
+                        f"({len(data.train_labels)} frames); a policy needs examples of at least two actions")
+    if len(data.test_labels) == 0:
+        raise DataError(f"{_split_origin(cfg, 'test')}: the test split is empty")
+    return data
+
+
 def load_lane_data(cfg: Mapping[str, Any]) -> LaneData:
-    """The splits for a ``data`` config (see ``configs/data/*.yaml``)."""
+    """The splits for a ``data`` config (see ``configs/data/*.yaml``), checked by :func:`check_splits`."""
     source = cfg.get("source")
     if source not in SOURCES:
         raise DataError(f"data.source: unknown source {source!r}; expected one of {sorted(SOURCES)}")
-    return SOURCES[source](cfg)
+    return check_splits(SOURCES[source](cfg), cfg)

@@ -16,16 +16,16 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
+from deploy.spec import ACTIONS, CLASS_VAR
+from deploy.spec import NUM_ACTIONS as NUM_CLASSES
 from spn_torch.compile import compile_graph
 from spn_torch.logspace import LOG_ZERO
 from spn_torch.lane.baselines import NETS, NetTrainConfig, train_net
+from spn_torch.lane.config_check import check_config
 from spn_torch.lane.datasets import LaneData, load_lane_data
 from spn_torch.lane.ood import calibrate_ood
 from spn_torch.lane.policy import NetPolicy, SPNPolicy, export_policy, policy_metadata, update_metadata
 from spn_torch.lane.preprocess import Preprocess
-
-CLASS_VAR = 45 * 80
-NUM_CLASSES = 3
 
 
 class ConfigError(ValueError):
@@ -83,7 +83,7 @@ def classification_metrics(probs: np.ndarray, labels: np.ndarray) -> dict[str, A
     np.add.at(conf, (labels, pred), 1)
     per_class = {
         name: (float(conf[i, i] / conf[i].sum()) if conf[i].sum() else None)
-        for i, name in enumerate(["UP", "LEFT", "RIGHT"])
+        for i, name in enumerate(ACTIONS)
     }
     return {
         "accuracy": float((pred == labels).mean()) if len(labels) else None,
@@ -127,7 +127,9 @@ def train_spn(cfg: Mapping[str, Any], data: LaneData, levels: dict[str, torch.Te
         raise ConfigError(f"structure.name: unknown learner {name!r} (learnspn, learnspn_dbscan, clusterarch)")
     metrics["structure_seconds"] = time.perf_counter() - t0
     metrics["structure"] = dict(result.stats)
-    dtype = torch.float64 if cfg["model"].get("dtype", "float32") == "float64" else torch.float32
+    dtype = {"float32": torch.float32, "float64": torch.float64}.get(str(cfg["model"].get("dtype", "float32")))
+    if dtype is None:
+        raise ConfigError(f"model.dtype must be float32 or float64, got {cfg['model'].get('dtype')!r}")
     t0 = time.perf_counter()
     comp = compile_graph(result.graph, dtype, class_var=CLASS_VAR)
     metrics["compile_seconds"] = time.perf_counter() - t0
@@ -186,6 +188,7 @@ def predict(policy: torch.nn.Module, frames: np.ndarray, batch: int = 256) -> np
 
 def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     """Train, export and measure one policy; returns (and writes) ``metrics.json``."""
+    check_config(cfg, ConfigError)
     start = time.perf_counter()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
