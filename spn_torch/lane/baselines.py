@@ -14,13 +14,15 @@ import torch
 from torch import Tensor, nn
 from tqdm import tqdm
 
+from deploy.spec import NUM_PIXELS
+
 
 class DFN(nn.Module):
     """Dense feed-forward network: 3600 -> 722 ReLU -> 3."""
 
     def __init__(self, hidden: int = 722) -> None:
         super().__init__()
-        self.hidden = nn.Linear(45 * 80, hidden)
+        self.hidden = nn.Linear(NUM_PIXELS, hidden)
         self.out = nn.Linear(hidden, 3)
 
     def forward(self, x: Tensor) -> Tensor:

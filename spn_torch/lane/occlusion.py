@@ -22,8 +22,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-H, W = 45, 80
-NUM_PIXELS = H * W
+from deploy.spec import FRAME_HEIGHT as H
+from deploy.spec import FRAME_WIDTH as W
+from deploy.spec import NUM_PIXELS  # noqa: F401 - kept as this module's name for the pixel count
 
 
 # ------------------------------------------------------------------ masks
