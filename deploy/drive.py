@@ -64,10 +64,16 @@ def _load(args: argparse.Namespace):
     return policy, safety, None
 
 
-def run(args: argparse.Namespace, backends: list | None = None) -> int:
+def run(args: argparse.Namespace, backends: list | None = None, extension=None) -> int:
     """Run the driver for parsed ``args``; returns the exit code. Everything that can fail
     without the robot (policy, log file) is opened before the brick; whatever fails after the
-    brick opened stops the motors and releases the brick."""
+    brick opened stops the motors and releases the brick.
+
+    ``extension`` (the web view, :mod:`deploy.web`) joins the run: ``wrap(source, drive) ->
+    (source, drive)`` right after they opened, ``driver_options() -> dict`` (extra
+    :class:`~deploy.driver.Driver` hooks), ``start(driver)`` before the loop -- all three inside
+    the guarded setup, so their failure stops the motors -- and ``stop()`` after the loop ended
+    (or the setup failed)."""
     from deploy.camera import Camera
     from deploy.decision_log import DecisionLog
     from deploy.driver import Driver
@@ -87,6 +93,8 @@ def run(args: argparse.Namespace, backends: list | None = None) -> int:
         return failed
     camera = terminal = overlay = None
     try:
+        if extension is not None:
+            source, drive = extension.wrap(source, drive)
         finite = getattr(source, "finite", False)
         window = args.window == "on" or (args.window == "auto" and display_available())
         overlay = OverlaySink(window, args.overlay_video) if (window or args.overlay_video) else None
@@ -98,11 +106,15 @@ def run(args: argparse.Namespace, backends: list | None = None) -> int:
 
             terminal = TerminalKeys().__enter__()
             keys = terminal.poll
-        driver = Driver(camera, policy, drive, log, safety, overlay, keys)
+        driver = Driver(camera, policy, drive, log, safety, overlay, keys,
+                        **(extension.driver_options() if extension is not None else {}))
+        if extension is not None:
+            extension.start(driver)
     except BaseException as exc:  # noqa: BLE001 - setup after the brick opened: motors off on every path
         error = stop_motors(drive)
         _close_quietly(terminal and (lambda: terminal.__exit__(None, None, None)),
-                       camera.stop if camera is not None else source.release, log.close, overlay and overlay.close)
+                       camera.stop if camera is not None else source.release, log.close, overlay and overlay.close,
+                       extension and extension.stop)
         note = f"; motors-off failed: {error!r}" if error is not None else ""
         if isinstance(exc, KeyboardInterrupt):
             return fail(ExitCode.SIGINT, "interrupted during setup" + note)
@@ -111,8 +123,7 @@ def run(args: argparse.Namespace, backends: list | None = None) -> int:
     try:
         code = driver.run()
     finally:
-        if terminal is not None:
-            terminal.__exit__(None, None, None)
+        _close_quietly(terminal and (lambda: terminal.__exit__(None, None, None)), extension and extension.stop)
     summary = f"stopped: {driver.reason} after {driver.decisions} decisions (exit {int(code)} {code.name})"
     if driver.labelled:
         summary += f"; agreement with recorded labels {driver.agree}/{driver.labelled} = {driver.agree / driver.labelled:.1%}"

@@ -10,7 +10,12 @@ SIGINT/SIGTERM (checked between decisions; a command is never sent after the sig
 one interrupts a hung policy at once), any exception, a policy answer that is not 3
 probabilities, the camera giving no fresh frame for ``camera_timeout`` s, the end of a replay.
 A watchdog thread turns the motors off when no fresh decision came for ``decision_timeout`` s
-(a slow or hung policy); the next decision drives again. The shutdown itself runs with
+(a slow or hung policy); the next decision drives again.
+
+Hooks for a front end that runs this loop (the web view, :mod:`deploy.web`): ``command_source``
+may replace the decided command before it is sent (manual driving; the row logs what was sent),
+``on_decision(row, frame)`` sees every decision, and :meth:`Driver.request_stop` ends the loop
+from another thread like the quit key does. The shutdown itself runs with
 signals deferred (:mod:`deploy.shutdown`) and tries every motor port whatever raises.
 """
 
@@ -25,7 +30,7 @@ from typing import Callable
 
 import numpy as np
 
-from deploy.decision import DecisionConfig, DecisionState, InvalidPolicyOutput, decide
+from deploy.decision import Command, DecisionConfig, DecisionState, InvalidPolicyOutput, decide
 from deploy.decision_log import DecisionLog
 from deploy.shutdown import signals_deferred
 from deploy.spec import ACTIONS, ExitCode
@@ -97,11 +102,14 @@ class Watchdog:
 class Driver:
     """Runs the loop over ``camera`` (:class:`deploy.camera.Camera`), ``policy`` (``predict``),
     ``drive`` (:mod:`deploy.brick`); ``overlay`` (optional :class:`OverlaySink`) and ``keys``
-    (optional callable returning key names) may ask to quit.
+    (optional callable returning key names) may ask to quit. ``command_source`` (optional callable
+    ``Command -> Command``) gets each decided command and returns the one to send; ``on_decision``
+    (optional callable ``(row, frame)``) is called after each decision was sent and logged.
     """
 
     def __init__(self, camera, policy, drive, log: DecisionLog | None = None, safety: SafetyConfig | None = None,
-                 overlay=None, keys: Callable[[], list[str]] | None = None, on_decision=None) -> None:
+                 overlay=None, keys: Callable[[], list[str]] | None = None, on_decision=None,
+                 command_source: Callable[[Command], Command] | None = None) -> None:
         self.camera = camera
         self.policy = policy
         self.drive = drive
@@ -110,6 +118,9 @@ class Driver:
         self.overlay = overlay
         self.keys = keys
         self.on_decision = on_decision
+        self.command_source = command_source
+        self.stop_request: str | None = None
+        self.stop_code = ExitCode.OK
         self.signal_code: ExitCode | None = None
         self.reason = ""
         self.decisions = 0
@@ -121,6 +132,12 @@ class Driver:
         self.use_evidence = self.config.ood_threshold is not None and hasattr(policy, "predict_with_evidence")
         self._stopping = False
         self._raised = False
+
+    def request_stop(self, reason: str = "stop requested", code: ExitCode = ExitCode.OK) -> None:
+        """Ask the loop to end from any thread (checked between decisions, like the quit key); the
+        run returns ``code`` with the motors off. The first request wins."""
+        if self.stop_request is None:
+            self.stop_code, self.stop_request = code, reason
 
     @property
     def ood_threshold(self) -> float | None:
@@ -164,6 +181,8 @@ class Driver:
         except InvalidPolicyOutput as exc:
             raise PolicyError(str(exc)) from exc
         self.flagged += command.unfamiliar
+        if self.command_source is not None:
+            command = self.command_source(command)
         if self.signal_code is not None:
             raise _Interrupted
         try:
@@ -188,6 +207,9 @@ class Driver:
             if self.signal_code is not None:
                 self.reason = f"signal ({self.signal_code.name})"
                 return self.signal_code
+            if self.stop_request is not None:
+                self.reason = self.stop_request
+                return self.stop_code
             if watchdog.error is not None:
                 self.reason = f"watchdog could not stop the motors: {watchdog.error!r}"
                 return ExitCode.BRICK_LOST

@@ -1,4 +1,4 @@
-"""deploy/ imports only stdlib, numpy, cv2, nxt and (lazily) torch; the numpy runtime runs without torch."""
+"""deploy/ imports only stdlib, numpy, cv2, nxt, tornado (web view), lazily torch; numpy runtime runs without torch."""
 
 import ast
 import os
@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-ALLOWED_THIRD_PARTY = {"numpy", "cv2", "nxt", "torch", "deploy"}
+ALLOWED_THIRD_PARTY = {"numpy", "cv2", "nxt", "torch", "tornado", "deploy"}  # tornado: deploy/web*.py
 FORBIDDEN = {"spn_torch", "hydra", "omegaconf", "sklearn", "tensorboard", "scipy", "torch"}
 
 
