@@ -1,6 +1,7 @@
 """Raspberry Pi driver for the lane-following robot (no training dependencies).
 
-Modules (each imports only the standard library, numpy, cv2, nxt and -- lazily -- torch):
+Modules (each imports only the standard library, numpy, cv2, nxt, tornado (the web view) and --
+lazily -- torch):
 
 * :mod:`deploy.spec` -- the contract (actions, frame shape, pixel/class indices, policy schema)
   and the exit codes; ``spn_torch.lane`` imports it too.
@@ -20,6 +21,8 @@ Modules (each imports only the standard library, numpy, cv2, nxt and -- lazily -
 * :mod:`deploy.driver` -- the decision loop with its safety rules.
 * :mod:`deploy.cli_common` -- option parsing/validation, opening camera and brick.
 * :mod:`deploy.drive`, :mod:`deploy.record`, :mod:`deploy.convert` -- command-line tools.
+* :mod:`deploy.web` -- the web view around the driver's loop (:mod:`deploy.web_control` modes,
+  deadman and motor gate; :mod:`deploy.web_recorder`; :mod:`deploy.web_server`, tornado).
 
 See ``docs/robot.md``.
 """
