@@ -181,7 +181,8 @@ def _render_cases() -> dict[str, Callable[[], dict[str, Any]]]:
         "render_figure_eight_overrides": batch(render.figure_eight_track, 5, None, {"light": 0.4, "noise_sigma": 0.0}),
         "render_single_mountain": single,
         "dataset_default": dataset(n=48, seed=0, n_tracks=3),
-        "dataset_square_overrides": dataset(n=20, seed=2, track=render.square_track(), overrides={"floor_bgr": (60, 60, 60)}),
+        "dataset_square_overrides": dataset(n=20, seed=2, track=render.square_track(),
+                                            overrides={"floor_bgr": (60, 60, 60)}),
         "expert_labels": expert_labels,
     }
 

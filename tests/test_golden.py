@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from golden_traces import FIXTURE, _render_cases, _sim_cases, _sim_record, first_difference
 
 GOLDEN = json.loads(FIXTURE.read_text())

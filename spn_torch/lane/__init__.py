@@ -2,7 +2,11 @@
 
 Modules:
 
-* :mod:`spn_torch.lane.render` -- synthetic track renderer, track geometry and the expert driver.
+* :mod:`spn_torch.lane.world` -- synthetic worlds: track geometry, camera, appearance, the
+  renderer, the expert labeller and data-set generation (:mod:`spn_torch.lane.render` re-exports
+  the common names in one import).
+* :mod:`spn_torch.lane.sim` -- the closed-loop simulator: kinematics, latency clock, lane
+  tracker and the :class:`~spn_torch.lane.sim.Simulation` step loop.
 * :mod:`spn_torch.lane.preprocess` -- frame preprocessing (grayscale, Otsu binarization,
   quantization, histogram equalization) as TorchScript-able torch ops.
 * :mod:`spn_torch.lane.data` -- loaders and writers for the Moraes-Salvatore ``.npy`` data set

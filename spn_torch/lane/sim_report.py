@@ -11,8 +11,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import cv2
 import numpy as np
 
-from spn_torch.lane.render import Track
 from spn_torch.lane.sim import ACTION_NAMES, SimResult
+from spn_torch.lane.world.track import Track
 
 SUMMARY_KEYS = ("track", "policy", "latency_model", "latency_mean_s", "status", "finished", "in_lane_pct",
                 "laps", "distance_m", "off_lane_events", "decisions_per_second", "lap_time_s", "error")

@@ -27,7 +27,8 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from spn_torch.lane.render import Track, figure_eight_track, mountain_track, random_track, square_track
+from spn_torch.lane.world.shapes import figure_eight_track, mountain_track, random_track, square_track
+from spn_torch.lane.world.track import Track
 
 PIECE_STEP = 0.02  # metres between centreline points built from pieces
 

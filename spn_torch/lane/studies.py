@@ -16,10 +16,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from spn_torch.lane.render import expert_actions
 from spn_torch.lane.sim import DEVICE_FACTORS, SimConfig, SimResult, run_safe
 from spn_torch.lane.sim_report import write_json, write_line_plot, write_trace_plot
 from spn_torch.lane.sim_tracks import PAPER_TRACKS, load_track
+from spn_torch.lane.world.expert import expert_actions
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -1,0 +1,285 @@
+"""One closed-loop run as an object with a readable :meth:`Simulation.step`.
+
+The robot never stops. Each physics step of ``dt`` seconds:
+
+1. a pending command whose latency has passed takes effect (:class:`DecisionClock`);
+2. if a decision is due, the camera frame of the current pose is rendered, the policy answers
+   probabilities (in its worker thread), the decision function turns them into a
+   :class:`Command` and the clock schedules its effect ``latency`` seconds later (zero latency:
+   this very step);
+3. the lane statistics count where the robot is during this step (:class:`LaneStats`);
+4. the robot moves by the command in force (:class:`Kinematics`) and the tracker finds its
+   new arc length and offset (:class:`LaneTracker`, :class:`Odometer`);
+5. the run ends when the robot is lost, has driven its laps, or the time limit is reached.
+
+Time is simulated, so a run is deterministic for its seed and independent of machine load:
+the policy's real compute time becomes simulated latency only where the latency model says
+so (``measured``: calibrated once before the run; ``live``: per decision, not deterministic).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from spn_torch.lane.sim.kinematics import Kinematics, RobotConfig
+from spn_torch.lane.sim.latency import DecisionClock, Latency
+from spn_torch.lane.sim.metrics import DecisionLog, LaneStats
+from spn_torch.lane.sim.policies import PolicyError, SimPolicy, load_sim_policy
+from spn_torch.lane.sim.tracker import LaneTracker, Odometer
+from spn_torch.lane.sim.worker import PolicyWorker, calibrate
+from spn_torch.lane.world.appearance import Appearance
+from spn_torch.lane.world.camera import Camera
+from spn_torch.lane.world.constants import UP
+from spn_torch.lane.world.renderer import Renderer
+from spn_torch.lane.world.track import Track
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Run settings. ``max_time`` default: ``2 * laps * length / forward_speed``; ``lost_distance``
+    default: outer edge of the markings + 0.15 m (the run ends there). ``appearance``:
+    ``default`` (:class:`Appearance` defaults) or ``sample`` (one seeded training-distribution
+    draw per run); per-frame noise and glare always come from the seed."""
+
+    dt: float = 0.01
+    frame_period: float = 1 / 30
+    laps: int = 1
+    max_time: float | None = None
+    lost_distance: float | None = None
+    appearance: str = "default"
+    seed: int = 0
+    start_offset: float = 0.0
+    start_heading: float = 0.0
+    initial_action: int = UP
+    record_frames: bool = False
+    record_every: int = 1
+    calibration_calls: int = 20
+
+
+@dataclass
+class SimResult:
+    """Metrics plus the per-step trace ``(steps, 5)`` [t, x, y, heading, d] and the decisions."""
+
+    metrics: dict[str, Any]
+    trace: np.ndarray
+    decisions: dict[str, np.ndarray]
+    frames: list[np.ndarray] = field(default_factory=list)
+    frame_info: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.metrics.get("status") == "ok"
+
+
+def failed_result(error: str, **info: Any) -> SimResult:
+    """The record of a run that could not start or ended with a policy failure."""
+    return SimResult({"status": "failed", "error": error, "finished": False, "in_lane_pct": 0.0, **info},
+                     np.zeros((0, 5)), {})
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the wheels do until the next command: ``action`` (0 UP, 1 LEFT, 2 RIGHT) at
+    ``speed`` x its wheel speeds (in [0, 1]; 0 stops), and the ``reason`` it was chosen."""
+
+    action: int
+    speed: float = 1.0
+    reason: str = "argmax"
+
+
+#: ``decide(probs (3,), log_px or None, state, config) -> (Command, new state)``: turns a
+#: policy's answer into a command. The robot driver's decision rule has this shape, so the
+#: simulator can decide exactly as the robot does.
+DecisionFn = Callable[[np.ndarray, "float | None", Any, Any], "tuple[Command, Any]"]
+
+
+def argmax_decision(probs: np.ndarray, log_px: float | None, state: Any, config: Any) -> tuple[Command, Any]:
+    """The most probable action at full speed."""
+    return Command(int(np.argmax(probs))), state
+
+
+class Simulation:
+    """Drives ``policy`` around ``track`` from arc length 0 (see the module docstring).
+
+    ``decide`` (default :func:`argmax_decision`) with ``decide_config`` turns each answer into a
+    :class:`Command`. Use :meth:`run` (start, step until the end, close) or drive it yourself:
+    ``start()``, ``while sim.step(): ...``, ``result()``, ``close()``.
+    """
+
+    def __init__(
+        self,
+        track: Track,
+        policy: SimPolicy,
+        latency: Latency | str | float = 0.0,
+        config: SimConfig = SimConfig(),
+        robot: RobotConfig = RobotConfig(),
+        camera: Camera | None = None,
+        renderer: Renderer | None = None,
+        decide: DecisionFn = argmax_decision,
+        decide_config: Any = None,
+    ) -> None:
+        cfg = config
+        if cfg.appearance not in ("default", "sample"):
+            raise ValueError(f"SimConfig.appearance must be 'default' or 'sample', got {cfg.appearance!r}")
+        self.track, self.policy, self.config, self.robot = track, policy, cfg, robot
+        self.latency = Latency.parse(latency)
+        self.decide, self.decide_config, self.decide_state = decide, decide_config, None
+        self.render_frames = policy.needs_frame or cfg.record_frames
+        self.renderer = renderer if renderer is not None or not self.render_frames else Renderer(track, camera)
+        seeds = np.random.SeedSequence(cfg.seed).spawn(3)
+        self.rng_frames, self.rng_latency, rng_appearance = (np.random.default_rng(s) for s in seeds)
+        self.appearance = Appearance.sample(rng_appearance) if cfg.appearance == "sample" else Appearance()
+        self.info = {"track": track.name, "policy": policy.name, "latency_model": self.latency.describe(),
+                     "seed": cfg.seed}
+        self.pose = track.pose_at(0.0, cfg.start_offset, cfg.start_heading)
+        # run limits
+        self.dt = cfg.dt
+        self.half = track.lane_width / 2
+        self.outer = self.half + track.band_width
+        self.lost_distance = self.outer + 0.15 if cfg.lost_distance is None else cfg.lost_distance
+        self.target = cfg.laps * track.length
+        self.max_time = cfg.max_time or 2.0 * self.target / max(robot.forward_speed, 1e-6)
+        self.n_steps = int(math.ceil(self.max_time / self.dt))
+        self.worker: PolicyWorker | None = None
+
+    # ----- lifecycle ------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the policy worker, calibrate a ``measured`` latency, reset the run state."""
+        self.worker = PolicyWorker(self.policy)
+        calibrated = self.latency.seconds
+        if self.latency.kind == "measured":
+            frame0 = self.renderer.render(self.pose, 0, self.appearance) if self.policy.needs_frame else None
+            calibrated = self.latency.factor * calibrate(self.worker, frame0, self.pose, self.config.calibration_calls)
+        self.kinematics = Kinematics(self.robot)
+        self.clock = DecisionClock(self.latency, calibrated, self.dt, self.config.frame_period, self.rng_latency,
+                                   Command(int(self.config.initial_action), reason="initial"))
+        self.tracker = LaneTracker(self.track, self.pose)
+        s0, self.d = self.tracker.update(self.pose[:2])
+        max_jump = 3 * self.kinematics.top_speed * self.dt + 0.05
+        self.odometer = Odometer(self.track.length, s0, max_jump)
+        self.stats = LaneStats(self.half, self.outer)
+        self.log = DecisionLog()
+        self.frames: list[np.ndarray] = []
+        self.frame_info: list[dict[str, Any]] = []
+        self.trace = np.zeros((self.n_steps + 1, 5))
+        self.k = 0  # steps taken
+        self.distance = 0.0
+        self.ending: str | None = None  # "lost", "laps" or "time"
+        self.lap_time: float | None = None
+
+    def close(self) -> None:
+        if self.worker is not None:
+            self.worker.close()
+
+    def run(self) -> SimResult:
+        """The whole run; a policy failure ends it with a failed result naming the policy."""
+        try:
+            self.start()
+            while self.step():
+                pass
+            return self.result()
+        except PolicyError as exc:
+            return failed_result(str(exc), **self.info)
+        finally:
+            self.close()
+
+    # ----- one step -------------------------------------------------------------------
+
+    def step(self) -> bool:
+        """Advance one physics step; ``False`` once the run has ended."""
+        k, t = self.k, self.k * self.dt
+        self.trace[k] = (t, self.pose[0], self.pose[1], self.pose[2], self.d)
+        self.clock.apply_due(k)
+        if self.clock.decision_due(k):
+            self._decide(k, t)
+            self.clock.apply_due(k)  # zero latency takes effect in this very step
+        self.stats.observe(self.d, self.odometer.progress)
+        command = self.clock.command
+        self.pose, driven = self.kinematics.move(self.pose, command.action, command.speed, self.dt)
+        self.distance += driven
+        s, self.d = self.tracker.update(self.pose[:2])
+        progress = self.odometer.update(s)
+        self.k = k + 1
+        if abs(self.d) > self.lost_distance:
+            self.ending = "lost"
+        elif progress >= self.target:
+            self.ending, self.lap_time = "laps", self.k * self.dt
+        elif self.k >= self.n_steps:
+            self.ending = "time"
+        return self.ending is None
+
+    def _decide(self, k: int, t: float) -> None:
+        """Render the frame of the current pose, ask the policy, schedule its command."""
+        frame = self.renderer.render(self.pose, self.rng_frames, self.appearance) if (
+            self.renderer is not None and self.render_frames) else None
+        probs, seconds = self.worker.decide(frame if self.policy.needs_frame else None, self.pose)
+        command, self.decide_state = self.decide(probs, None, self.decide_state, self.decide_config)
+        effect = self.clock.schedule(k, command, seconds)
+        self.log.add(t, effect * self.dt, probs, command.action, seconds)
+        every = max(1, self.config.record_every)
+        if self.config.record_frames and frame is not None and (len(self.log) - 1) % every == 0:
+            self.frames.append(frame)
+            self.frame_info.append({"t": t, "pose": self.pose.tolist(), "probs": probs.tolist(),
+                                    "action": command.action, "applied": self.clock.command.action,
+                                    "d": float(self.d)})
+
+    # ----- the record -----------------------------------------------------------------
+
+    def result(self) -> SimResult:
+        """Metrics, trace and decisions of the steps taken so far."""
+        steps, stats, progress = self.k, self.stats, self.odometer.progress
+        elapsed = steps * self.dt
+        self.trace[steps] = (elapsed, self.pose[0], self.pose[1], self.pose[2], self.d)
+        reached = self.ending == "laps"
+        denom_steps = steps if reached else self.n_steps  # lost / timed-out runs: the rest counts as out of the lane
+        length = self.track.length
+        metrics = {
+            "status": "ok",
+            **self.info,
+            "finished": bool(reached and stats.off_events == 0),
+            "in_lane_pct": 100.0 * stats.in_lane / denom_steps,
+            "on_marking_pct": 100.0 * stats.on_mark / denom_steps,
+            "laps": float(max(progress, 0.0) / length),
+            "laps_completed": int(max(progress, 0.0) // length),
+            "distance_m": self.distance,
+            "progress_m": progress,
+            "off_lane_events": stats.off_events,
+            "first_off_lane_at_m": stats.first_off_at,
+            "lost": self.ending == "lost",
+            "lap_time_s": None if self.lap_time is None else round(self.lap_time, 6),
+            "sim_time_s": elapsed,
+            "time_limit_s": self.max_time,
+            **self.log.summary(elapsed),
+            "track_length_m": length,
+            "config": asdict(self.config),
+            "robot": asdict(self.robot),
+        }
+        return SimResult(metrics, self.trace[: steps + 1], self.log.arrays(), self.frames, self.frame_info)
+
+
+def simulate(
+    track: Track,
+    policy: SimPolicy,
+    latency: Latency | str | float = 0.0,
+    config: SimConfig = SimConfig(),
+    robot: RobotConfig = RobotConfig(),
+    camera: Camera | None = None,
+    renderer: Renderer | None = None,
+) -> SimResult:
+    """Drive ``policy`` around ``track`` from arc length 0; policy failures end the run with a
+    failed result (``metrics["status"] == "failed"`` and ``metrics["error"]``)."""
+    return Simulation(track, policy, latency, config, robot, camera, renderer).run()
+
+
+def run_safe(track: Track, policy: str | SimPolicy, latency: Any = 0.0, **kw: Any) -> SimResult:
+    """:func:`simulate` that never raises for a bad policy: load failures become failed results."""
+    try:
+        pol = load_sim_policy(policy, track)
+    except PolicyError as exc:
+        return failed_result(str(exc), track=track.name, policy=str(policy))
+    return simulate(track, pol, latency, **kw)

@@ -1,0 +1,36 @@
+"""The expert driver that labels synthetic frames (and drives in the simulator)."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from spn_torch.lane.world.constants import LEFT, RIGHT, UP
+from spn_torch.lane.world.geometry import wrap_angle
+from spn_torch.lane.world.track import Track
+
+
+def expert_actions(
+    track: Track, poses: np.ndarray, lookahead: float = 0.25, deadband: float = 0.2
+) -> np.ndarray:
+    """Expert labels for poses ``(n, 3)`` -> int64 ``(n,)``.
+
+    Pure-pursuit style: project the robot onto the centreline (choosing the driving
+    direction the robot faces), take the centreline point ``lookahead`` metres further
+    along, and compute the bearing ``alpha`` of that point relative to the heading (this
+    mixes heading error and lateral error). ``alpha > deadband`` -> LEFT,
+    ``alpha < -deadband`` -> RIGHT, else UP.
+    """
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    s, _, tangent = track.project(poses[:, :2], heading=poses[:, 2])
+    direction = np.where(np.cos(poses[:, 2] - tangent) >= 0, 1.0, -1.0)
+    target, _ = track.point_at(s + direction * lookahead)
+    delta = target - poses[:, :2]
+    alpha = wrap_angle(np.arctan2(delta[:, 1], delta[:, 0]) - poses[:, 2])
+    return np.where(alpha > deadband, LEFT, np.where(alpha < -deadband, RIGHT, UP)).astype(np.int64)
+
+
+def expert_action(track: Track, pose: Sequence[float], **kw: float) -> int:
+    """Expert label (0 UP, 1 LEFT, 2 RIGHT) of a single pose ``[x, y, heading]``."""
+    return int(expert_actions(track, np.asarray(pose, float)[None], **kw)[0])
