@@ -6,6 +6,8 @@ Rows (best of ``--repeats``):
 
 * ``make_dataset``: what ``data=synthetic`` does for one split: ``--frames`` frames over 8
   procedural tracks (tracks built, poses drawn, expert labels, frames rendered), end to end;
+* ``make_dataset, every world feature on``: the same with tape, centre lines, floor patterns,
+  shadows, motion blur and wide camera changes switched on (skipped by code without worlds);
 * ``render_batch``: frames only, on one already-built track (mountain), training appearance;
 * ``render``: one frame per call (the simulator's way), default appearance;
 * ``track build``: one ``Renderer`` (distance raster and floor texture) per track.
@@ -52,6 +54,15 @@ def main() -> None:
     rows = []
     t = _best(lambda: make_dataset(n, seed=1, n_tracks=8), a.repeats)
     rows.append(("make_dataset", n, t))
+    wide = {"centre_line_prob": 0.5, "tape_prob": 0.5, "other_floor_prob": 0.3,
+            "floor_patterns": {"plain": 1, "planks": 1, "tiles": 1}, "shadow_count": [0, 2], "motion_blur_prob": 0.5,
+            "camera_height_m": [0.08, 0.25], "camera_pitch_deg": [10, 32], "camera_roll_deg": [-8, 8],
+            "camera_hfov_deg": [50, 110]}
+    try:
+        t = _best(lambda: make_dataset(n, seed=1, n_tracks=8, world=wide), a.repeats)
+        rows.append(("make_dataset, every world feature on", n, t))
+    except TypeError:  # a renderer without training worlds
+        pass
     track = mountain_track()
     renderer = Renderer(track)
     poses = sample_poses(track, n, np.random.default_rng(0))
@@ -63,7 +74,7 @@ def main() -> None:
     rows.append(("render (one per call)", m, t))
     t = _best(lambda: [Renderer(random_track(s)) for s in range(8)], a.repeats)
     rows.append(("track build (8 tracks)", 8, t))
-    print(f"| what | items | seconds | per second |\n|---|---|---|---|")
+    print("| what | items | seconds | per second |\n|---|---|---|---|")
     for name, k, sec in rows:
         print(f"| {name} | {k} | {sec:.2f} | {k / sec:.0f} |")
 

@@ -4,7 +4,8 @@
 track from pieces; zero, fixed, seeded-distribution latency; the expert, a frame-reading
 policy, an always-UP policy and a slowed expert; with and without recorded frames; lap
 finished, lost and time-limit endings) and renderer calls, and reduces each to digests of its
-exact bytes plus a sparse sample for diagnosis. ``tests/test_golden.py`` compares them with
+exact bytes plus a sparse sample for diagnosis (one data set has every world feature switched
+on). ``tests/test_golden.py`` compares them with
 ``tests/data/golden.json``, so a refactoring that changes one bit of a trace, a decision or a
 frame fails.
 
@@ -44,6 +45,11 @@ from spn_torch.lane.sim_tracks import load_track, track_from_pieces  # noqa: E40
 
 FIXTURE = Path(__file__).resolve().parent / "data" / "golden.json"
 SAMPLE_EVERY = 97  # trace rows kept in the fixture for a readable diff
+#: every world feature switched on: tape, centre lines, patterns, shadows, motion blur, wide camera
+WIDE_WORLD = {"centre_line_prob": 0.5, "tape_prob": 0.5, "other_floor_prob": 0.3,
+              "floor_patterns": {"plain": 1, "planks": 1, "tiles": 1}, "shadow_count": [0, 2],
+              "motion_blur_prob": 0.5, "camera_height_m": [0.08, 0.25], "camera_pitch_deg": [10, 32],
+              "camera_roll_deg": [-8, 8], "camera_hfov_deg": [50, 110], "recovery_prob": 0.5}
 
 
 class DarkerSide(SimPolicy):
@@ -184,6 +190,7 @@ def _render_cases() -> dict[str, Callable[[], dict[str, Any]]]:
         "dataset_square_overrides": dataset(n=20, seed=2, track=render.square_track(),
                                             overrides={"floor_bgr": (60, 60, 60)}),
         "expert_labels": expert_labels,
+        "dataset_wide_world": dataset(n=24, seed=5, n_tracks=2, world=WIDE_WORLD),
     }
 
 

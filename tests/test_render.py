@@ -134,3 +134,41 @@ def test_track_json_errors(tmp_path, content, match):
 def test_track_json_missing_file(tmp_path):
     with pytest.raises(ValueError, match="nope.json"):
         Track.from_json(tmp_path / "nope.json")
+
+
+@pytest.mark.parametrize(
+    "content, match",
+    [
+        ('{"centerline": [[0, 0], [2, 2], [2, 0], [0, 2]]}', r"field 'centerline' crosses itself 1 time"),
+        ('{"centerline": [[0, 0], [3, 0], [0, 0]]}', r"field 'centerline' has fewer than 3 distinct points"),
+        ('{"centerline": [[0, 0], [3, 0], [3, 3], [0, 3]], "lane_width": 0.1}',
+         r"field 'lane_width' 0.1 m is narrower than the robot \(0.16 m\)"),
+        ('{"centerline": [[0, 0], [4, 0], [4, 0.3], [0, 0.3]]}', r"field 'centerline' brings two parts .* overlap"),
+        ('{"centerline": [[0, 0], [3, 0], [3, 3], [0, 3]], "crossings": 1}', r"field 'crossings' declares 1"),
+        ('{"centerline": [[0, 0], [3, 0], [3, 3], [0, 3]], "marking": "dots"}', r"field 'marking'"),
+    ],
+)
+def test_undrivable_track_files_get_named_errors(tmp_path, content, match):
+    from spn_torch.lane.world.track_checks import TrackError
+
+    path = tmp_path / "bad.json"
+    path.write_text(content)
+    with pytest.raises(TrackError, match=match) as info:
+        Track.from_json(path)
+    assert str(path) in str(info.value)
+
+
+def test_declared_crossing_round_trips(tmp_path):
+    tr = figure_eight_track()
+    tr.to_json(tmp_path / "eight.json")
+    assert '"crossings": 1' in (tmp_path / "eight.json").read_text()
+    back = Track.from_json(tmp_path / "eight.json")
+    assert np.allclose(back.centerline, tr.centerline, atol=1e-6)
+
+
+def test_centre_line_marking_draws_one_line(square):
+    """A centre line: bright in the middle of the lower image, floor at the sides."""
+    tr = Track(square.centerline, 0.35, 0.05, marking="centre_line")
+    img = Renderer(tr).render(tr.pose_at(0.3), 0, Appearance(glare_count=0, noise_sigma=0.0)).astype(int).sum(-1)
+    low = img[38:45]
+    assert low[:, 36:44].mean() > low[:, :10].mean() + 150 and low[:, 36:44].mean() > low[:, -10:].mean() + 150

@@ -219,3 +219,56 @@ def test_torch_policy_load_error_is_policy_error(tmp_path):
     bad.write_text("not a zip")
     with pytest.raises(PolicyError, match="bad.pt"):
         TorchPolicy.load(bad)
+
+
+def test_decision_function_and_speed_are_pluggable():
+    from spn_torch.lane.sim import Command, Simulation
+
+    track = load_track("square")
+    calls = []
+
+    def always_left_half_speed(probs, log_px, state, config):
+        calls.append((probs.copy(), log_px, state, config))
+        return Command(1, speed=0.5, reason="test"), (state or 0) + 1
+
+    sim = Simulation(track, ExpertPolicy(track), 0.1, SimConfig(max_time=2.0), decide=always_left_half_speed,
+                     decide_config={"floor": 0.4})
+    r = sim.run()
+    full = simulate(track, ExpertPolicy(track), 0.1, SimConfig(max_time=2.0)).metrics
+    assert r.metrics["action_counts"] == [0, len(calls), 0] and calls[-1][2] == len(calls) - 1
+    assert calls[0][3] == {"floor": 0.4} and calls[0][1] is None and calls[0][0].shape == (3,)
+    left_speed = RobotConfig().twists()[1, 0]
+    # the first 0.1 s drive UP at full speed, then LEFT at half speed
+    assert r.metrics["distance_m"] == pytest.approx(0.1 * 0.2 + 1.9 * 0.5 * left_speed, rel=1e-6)
+    assert full["distance_m"] > r.metrics["distance_m"]
+
+
+def test_stepping_a_simulation_by_hand_matches_run():
+    from spn_torch.lane.sim import Simulation
+
+    track = load_track("mountain")
+    cfg = SimConfig(max_time=3.0)
+    sim = Simulation(track, ExpertPolicy(track), 0.05, cfg)
+    sim.start()
+    steps = 0
+    while sim.step():
+        steps += 1
+    manual = sim.result()
+    sim.close()
+    auto = simulate(track, ExpertPolicy(track), 0.05, cfg)
+    assert steps + 1 == len(manual.trace) - 1 and np.array_equal(manual.trace, auto.trace)
+
+
+def test_lane_narrower_than_the_robot_is_refused():
+    from spn_torch.lane.world.track_checks import TrackError
+
+    track = load_track("mountain")  # 0.26 m lane
+    with pytest.raises(TrackError, match="narrower than the robot"):
+        simulate(track, ExpertPolicy(track), 0.0, SimConfig(max_time=1.0), RobotConfig(width=0.3))
+
+
+def test_expert_drives_a_held_out_track_with_sharp_corners():
+    track = load_track("polygon:1")
+    assert track.name == "polygon_1"
+    m = simulate(track, ExpertPolicy(track), 0.0).metrics
+    assert m["finished"] and m["in_lane_pct"] == 100.0, m

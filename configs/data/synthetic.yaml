@@ -1,8 +1,65 @@
-# The embedded default: frames rendered by spn_torch.lane.render (no download needed).
-# Train and test frames come from disjoint procedural tracks (different seeds).
+# The embedded default: frames rendered by spn_torch.lane.world (no download needed).
+# Train, test and validation frames come from disjoint procedural tracks (different seeds).
+# `world` is the distribution they are drawn from; every field, its meaning and its allowed
+# range: docs/data.md ("World parameters"). [low, high] is drawn uniformly (one number fixes
+# it); {name: weight} are relative frequencies (0 drops a choice). A value outside its
+# allowed range is an error naming the field. Patterns, shadows, tape, centre lines and wide
+# camera changes are off or narrow here: with 500 training frames they made the policy worse
+# (docs/benchmarks.md, "Training worlds"); switch them on with data.world.<field>=...
 source: synthetic
 n_train: 500
 n_test: 500
 n_valid: 0          # extra validation frames for early stopping (0: none)
 tracks: 8           # procedural tracks per split
 seed: ${seed}
+world:
+  # tracks (drawn per track)
+  track_kinds: {smooth: 1, blocks: 2, polygon: 1, wavy: 1}
+  lane_width_m: [0.25, 0.42]
+  band_width_m: [0.08, 0.16]      # log-uniform
+  centre_line_prob: 0
+  centre_line_m: [0.02, 0.06]
+  sharp_corner_prob: 0.5
+  corner_radius_m: [0.3, 0.6]
+  # markings (per frame)
+  tape_prob: 0
+  paper_value: [170, 250]
+  paper_blue: [0.95, 1.3]
+  tape_saturation: [0.35, 0.95]
+  tape_value: [50, 240]
+  # floor
+  floor_hue_deg: [25, 58]
+  floor_saturation: [0.15, 0.55]
+  floor_value: [85, 160]
+  other_floor_prob: 0
+  floor_patterns: {plain: 1, planks: 0, tiles: 0}
+  floor_texture: [0.02, 0.08]
+  pattern_contrast: [0.03, 0.15]
+  pattern_scale_m: [0.08, 0.5]
+  glare_count: [0, 4]
+  glare_strength: [20, 100]
+  # light
+  light: [0.7, 1.25]
+  gradient: 0.15
+  vignette: [0, 0.3]
+  shadow_count: [0, 0]
+  shadow_strength: [0.15, 0.5]
+  shadow_softness: [0.01, 0.15]
+  background_value: [30, 110]
+  # camera
+  camera_height_m: [0.16, 0.18]
+  camera_pitch_deg: [15, 19]
+  camera_roll_deg: [-1, 1]
+  camera_hfov_deg: [58, 66]
+  # sensor
+  blur_sigma_px: [0.2, 1.1]
+  motion_blur_prob: 0.1
+  motion_blur_px: [0.5, 4]
+  noise_sigma: [0.5, 6]
+  # poses (normal and recovery, labelled by the expert)
+  lateral_frac: 0.6
+  heading_std_deg: 14.3
+  reverse_prob: 0.5
+  recovery_prob: 0.2
+  recovery_offset_frac: [0.5, 1]
+  recovery_heading_deg: 45

@@ -15,6 +15,7 @@ import numpy as np
 
 from spn_torch.lane.data import DataError, LoadReport, balanced_draw, load_npy_split, load_pi_car_recording
 from spn_torch.lane.render import make_dataset
+from spn_torch.lane.world.config import WorldConfig
 
 EMPTY_FRAMES = np.zeros((0, 45, 80, 3), np.uint8)
 EMPTY_LABELS = np.zeros(0, np.int64)
@@ -61,11 +62,13 @@ def _require(cfg: Mapping[str, Any], key: str) -> Any:
 def _synthetic(cfg: Mapping[str, Any]) -> LaneData:
     seed = int(cfg.get("seed", 0))
     tracks = int(cfg.get("tracks", 8))
+    world = WorldConfig.from_mapping(cfg.get("world"), where="data.world")  # errors name data.world.<field>
     # disjoint seeds give disjoint procedural tracks for train, test and validation
-    train = make_dataset(int(cfg.get("n_train", 500)), seed=seed * 3 + 1, n_tracks=tracks)
-    test = make_dataset(int(cfg.get("n_test", 500)), seed=seed * 3 + 2, n_tracks=tracks)
+    train = make_dataset(int(cfg.get("n_train", 500)), seed=seed * 3 + 1, n_tracks=tracks, world=world)
+    test = make_dataset(int(cfg.get("n_test", 500)), seed=seed * 3 + 2, n_tracks=tracks, world=world)
     n_valid = int(cfg.get("n_valid", 0) or 0)
-    valid = make_dataset(n_valid, seed=seed * 3 + 3, n_tracks=tracks) if n_valid else (EMPTY_FRAMES, EMPTY_LABELS)
+    valid = (make_dataset(n_valid, seed=seed * 3 + 3, n_tracks=tracks, world=world) if n_valid
+             else (EMPTY_FRAMES, EMPTY_LABELS))
     return LaneData("synthetic", *train, *test, *valid)
 
 

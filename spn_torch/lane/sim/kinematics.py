@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spn_torch.lane.world.constants import LEFT, RIGHT, UP
+from spn_torch.lane.world.constants import LEFT, RIGHT, ROBOT_WIDTH, UP
 
 
 @dataclass(frozen=True)
@@ -19,7 +19,8 @@ class RobotConfig:
     mirrors it. The defaults are the brick program of ``deploy/brick.py`` (powers 60/60, inner
     2/3, outer 1, i.e. wheels at 2:3 and 3:2 of the turn speed), with power 60 taken as
     0.2 m/s. The original Moraes-Salvatore ``DiffCar`` instead turned in place (wheels at
-    -20/+20 power): ``inner_ratio=-1, outer_ratio=1``.
+    -20/+20 power): ``inner_ratio=-1, outer_ratio=1``. ``width`` is the robot's overall
+    width: a lane narrower than it cannot be driven.
     """
 
     forward_speed: float = 0.20
@@ -27,10 +28,13 @@ class RobotConfig:
     inner_ratio: float = 2.0 / 3.0
     outer_ratio: float = 1.0
     wheel_base: float = 0.12
+    width: float = ROBOT_WIDTH
 
     def __post_init__(self) -> None:
         if not self.wheel_base > 0:
             raise ValueError(f"RobotConfig.wheel_base must be positive, got {self.wheel_base}")
+        if not self.width > 0:
+            raise ValueError(f"RobotConfig.width must be positive, got {self.width}")
 
     def wheel_speeds(self, action: int) -> tuple[float, float]:
         """``(left, right)`` wheel speeds in m/s for an action."""

@@ -36,14 +36,17 @@ from spn_torch.lane.world.camera import Camera
 from spn_torch.lane.world.constants import UP
 from spn_torch.lane.world.renderer import Renderer
 from spn_torch.lane.world.track import Track
+from spn_torch.lane.world.track_checks import TrackError
 
 
 @dataclass(frozen=True)
 class SimConfig:
     """Run settings. ``max_time`` default: ``2 * laps * length / forward_speed``; ``lost_distance``
     default: outer edge of the markings + 0.15 m (the run ends there). ``appearance``:
-    ``default`` (:class:`Appearance` defaults) or ``sample`` (one seeded training-distribution
-    draw per run); per-frame noise and glare always come from the seed."""
+    ``default`` (:class:`Appearance` defaults) or ``sample`` (one seeded draw per run from the
+    training worlds, :class:`~spn_torch.lane.world.config.WorldConfig` defaults: colours, light,
+    shadows, camera height / pitch / roll / field of view, blur); per-frame noise and glare
+    always come from the seed."""
 
     dt: float = 0.01
     frame_period: float = 1 / 30
@@ -125,6 +128,9 @@ class Simulation:
         cfg = config
         if cfg.appearance not in ("default", "sample"):
             raise ValueError(f"SimConfig.appearance must be 'default' or 'sample', got {cfg.appearance!r}")
+        if track.lane_width < robot.width:
+            raise TrackError(f"track {track.name!r}: field 'lane_width' {track.lane_width:g} m is narrower than the "
+                             f"robot ({robot.width:g} m)")
         self.track, self.policy, self.config, self.robot = track, policy, cfg, robot
         self.latency = Latency.parse(latency)
         self.decide, self.decide_config, self.decide_state = decide, decide_config, None
@@ -132,7 +138,8 @@ class Simulation:
         self.renderer = renderer if renderer is not None or not self.render_frames else Renderer(track, camera)
         seeds = np.random.SeedSequence(cfg.seed).spawn(3)
         self.rng_frames, self.rng_latency, rng_appearance = (np.random.default_rng(s) for s in seeds)
-        self.appearance = Appearance.sample(rng_appearance) if cfg.appearance == "sample" else Appearance()
+        cam = self.renderer.camera if self.renderer is not None else camera
+        self.appearance = Appearance.sample(rng_appearance, camera=cam) if cfg.appearance == "sample" else Appearance()
         self.info = {"track": track.name, "policy": policy.name, "latency_model": self.latency.describe(),
                      "seed": cfg.seed}
         self.pose = track.pose_at(0.0, cfg.start_offset, cfg.start_heading)

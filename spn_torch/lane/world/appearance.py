@@ -1,18 +1,28 @@
-"""Appearance: the per-frame look of a scene (colours, lighting, texture, noise, camera jitter)."""
+"""Appearance: the per-frame look of a scene (colours, lighting, texture, noise, camera jitter).
+
+Every field's default is neutral where it adds an effect (no roll, no pattern, no shadow, no
+motion blur), so ``Appearance()`` is the plain scene; :meth:`Appearance.sample` draws the
+training distribution of a :class:`~spn_torch.lane.world.config.WorldConfig`.
+"""
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from spn_torch.lane.world.camera import Camera
+    from spn_torch.lane.world.config import WorldConfig
+
+FLOOR_PATTERNS = ("plain", "planks", "tiles")
 
 
 @dataclass(frozen=True)
 class Appearance:
-    """Randomized per-frame settings (colours are BGR 0..255).
+    """Randomized per-frame settings (colours are BGR 0..255, angles radians).
 
     Use :meth:`sample` for the training distribution and ``dataclasses.replace`` (or
     :meth:`shifted`) to fix or shift settings, e.g. ``app.shifted(light=0.3)`` for a dark
@@ -32,34 +42,31 @@ class Appearance:
     blur_sigma: float = 0.5  # in output pixels
     pitch_offset: float = 0.0  # rad, added to Camera.pitch
     height_offset: float = 0.0  # m, added to Camera.height
+    roll: float = 0.0  # rad, camera rotation about its axis (positive: the scene turns counterclockwise in the image)
+    hfov_offset: float = 0.0  # rad, added to Camera.hfov
+    floor_pattern: int = 0  # index into FLOOR_PATTERNS
+    pattern_contrast: float = 0.0
+    pattern_scale: float = 0.3  # m, plank width / tile size
+    pattern_angle: float = 0.0  # rad, direction of the planks / tile grid on the floor
+    shadow_count: int = 0
+    shadow_strength: float = 0.0  # fraction of light a shadow takes away
+    shadow_softness: float = 0.05  # edge width, fraction of the image width
+    shadow_angle: tuple[float, float] = (0.0, 0.0)  # rad, direction each shadow extends to (image plane)
+    shadow_offset: tuple[float, float] = (0.0, 0.0)  # where each shadow's edge lies (normalized image units)
+    motion_blur: float = 0.0  # streak length, output pixels
+    motion_angle: float = 0.0  # rad, streak direction in the image (0: sideways)
 
     MAX_GLARE = 4
+    MAX_SHADOW = 2
 
     @classmethod
-    def sample(cls, rng: np.random.Generator) -> "Appearance":
-        """Draw settings from the training distribution."""
-        u = rng.uniform
-        red = u(85, 150)  # brownish / olive floor: R >= G > B
-        floor = (red * u(0.42, 0.75), red * u(0.78, 0.97), red)
-        floor = tuple(float(v) for v in floor)
-        grey = u(195, 240)  # white paper, slightly bluish like the real frames
-        band = tuple(float(min(255.0, grey * k)) for k in (1.0 + u(0, 0.06), 1.0 + u(-0.03, 0.03), 1.0 - u(0, 0.08)))
-        bg = tuple(float(v) for v in np.array([u(30, 110)] * 3) + rng.normal(0, 8, 3))
-        return cls(
-            floor_bgr=floor,
-            band_bgr=band,
-            background_bgr=bg,
-            light=float(u(0.7, 1.25)),
-            gradient=(float(rng.normal(0, 0.15)), float(rng.normal(0, 0.15))),
-            vignette=float(u(0.0, 0.3)),
-            texture=float(u(0.02, 0.08)),
-            glare_count=int(rng.integers(0, cls.MAX_GLARE + 1)),
-            glare_strength=float(u(20, 90)),
-            noise_sigma=float(u(0.5, 5.0)),
-            blur_sigma=float(u(0.2, 1.0)),
-            pitch_offset=float(rng.normal(0, math.radians(1.5))),
-            height_offset=float(rng.normal(0, 0.01)),
-        )
+    def sample(cls, rng: np.random.Generator, world: "WorldConfig | None" = None,
+               camera: "Camera | None" = None) -> "Appearance":
+        """Draw settings from the training distribution of ``world`` (default
+        :class:`~spn_torch.lane.world.config.WorldConfig`) for ``camera`` (default ``Camera()``)."""
+        from spn_torch.lane.world.sampling import sample_appearance
+
+        return sample_appearance(rng, world, camera)
 
     def shifted(self, **changes: Any) -> "Appearance":
         """A copy with some fields replaced (``dataclasses.replace``)."""

@@ -61,15 +61,23 @@ class CameraRays:
         self.un = (uo - 0.5).ravel().astype(np.float32)  # (P_out,) in [-0.5, 0.5], right positive
         self.vn = (vo - 0.5).ravel().astype(np.float32)  # (P_out,) in [-0.5, 0.5], down positive
 
-    def cast(self, poses: np.ndarray, pitch: np.ndarray, height: np.ndarray) -> FloorHits:
-        """Floor points of every ray for poses ``(n, 3)``, camera ``pitch`` and ``height`` ``(n, 1)``."""
+    def cast(self, poses: np.ndarray, pitch: np.ndarray, height: np.ndarray, roll: np.ndarray | None = None,
+             fov_scale: np.ndarray | None = None) -> FloorHits:
+        """Floor points of every ray for poses ``(n, 3)``, camera ``pitch`` and ``height``
+        ``(n, 1)``; optional per-frame ``roll`` (rad) and ``fov_scale`` ``(n, 1)``
+        (``tan(hfov / 2)`` over the camera's own; 1 keeps its field of view)."""
         assert poses.ndim == 2 and poses.shape[1] == 3, poses.shape
-        b = self.down[None]
+        right, b = self.right[None], self.down[None]
+        if fov_scale is not None and np.any(fov_scale != 1):
+            right, b = right * fov_scale, b * fov_scale
+        if roll is not None and np.any(roll != 0):
+            c, s = np.cos(roll), np.sin(roll)
+            right, b = right * c - b * s, right * s + b * c
         denom = np.sin(pitch) + b * np.cos(pitch)  # (n, P), > 0 when the ray hits the floor
         ground = denom > 1e-4
         t = height / np.where(ground, denom, 1.0)
         fwd = t * (np.cos(pitch) - b * np.sin(pitch))
-        left = -t * self.right[None]
+        left = -t * right
         ground &= fwd < self.camera.max_range * 1.5
         c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
         wx = poses[:, 0:1] + fwd * c - left * s
@@ -80,5 +88,6 @@ class CameraRays:
         """Average 2x2 blocks: ``(n, P_supersampled, C)`` -> ``(n, P_out, C)``."""
         n, c = x.shape[0], x.shape[-1]
         hs, ws = self.ss_shape
-        x = x.reshape(n, hs // 2, 2, ws // 2, 2, c).mean(axis=(2, 4))
+        x = x.reshape(n, hs // 2, 2, ws // 2, 2, c)
+        x = (x[:, :, 0, :, 0] + x[:, :, 0, :, 1] + x[:, :, 1, :, 0] + x[:, :, 1, :, 1]) * 0.25
         return x.reshape(n, -1, c)

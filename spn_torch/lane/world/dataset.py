@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from spn_torch.lane.world.camera import Camera
+from spn_torch.lane.world.config import WorldConfig
 from spn_torch.lane.world.constants import IMAGE_HEIGHT, IMAGE_WIDTH
 from spn_torch.lane.world.expert import expert_actions
-from spn_torch.lane.world.poses import sample_poses
 from spn_torch.lane.world.renderer import Renderer
-from spn_torch.lane.world.shapes import random_track
+from spn_torch.lane.world.sampling import sample_appearance, sample_track, world_poses
 from spn_torch.lane.world.track import Track
 
 
@@ -24,21 +26,27 @@ def make_dataset(
     overrides: Mapping[str, Any] | None = None,
     lookahead: float = 0.25,
     deadband: float = 0.2,
-    heading_std: float = 0.25,
+    heading_std: float | None = None,
     return_info: bool = False,
+    world: WorldConfig | Mapping[str, Any] | None = None,
 ):
     """Synthetic labelled frames: ``(frames uint8 (n, 45, 80, 3) BGR, labels int64 (n,))``.
 
-    Frames are spread over ``track`` (one or several) or, by default, ``n_tracks``
-    procedural tracks drawn from ``seed``. Poses come from :func:`sample_poses`, labels from
-    :func:`expert_actions`, appearance from :meth:`Appearance.sample` (with ``overrides``).
-    Deterministic for the seed. With the defaults the label proportions are roughly
-    UP 40 %, LEFT 30 %, RIGHT 30 % (measured: 0.41 / 0.28 / 0.30 on 3000 frames, seed 0).
-    ``return_info=True`` adds a dict with ``poses`` (n, 3) and ``track_index`` (n,).
+    ``world`` (a :class:`WorldConfig` or its mapping, e.g. the ``data.world`` config group;
+    default ``WorldConfig()``) is the distribution: frames are spread over ``track`` (one or
+    several) or ``n_tracks`` procedural tracks drawn from it, poses (normal and recovery) from
+    :func:`world_poses`, labels from :func:`expert_actions`, one appearance per frame from
+    :func:`sample_appearance` (with ``overrides`` replacing fields). ``heading_std`` (rad)
+    overrides ``world.heading_std_deg``. Deterministic for the seed. ``return_info=True`` adds
+    a dict with ``poses`` (n, 3), ``track_index`` (n,), ``recovery`` (n,) bool and ``tracks``.
     """
+    w = WorldConfig.from_mapping(world, where="world") if not isinstance(world, WorldConfig) else world
+    if heading_std is not None:
+        w = dataclasses.replace(w, heading_std_deg=math.degrees(heading_std))
+    camera = camera or Camera()
     rng = np.random.default_rng(seed)
     if track is None:
-        tracks = [random_track(rng) for _ in range(n_tracks)]
+        tracks = [sample_track(rng, w) for _ in range(n_tracks)]
     elif isinstance(track, Track):
         tracks = [track]
     else:
@@ -47,14 +55,18 @@ def make_dataset(
     frames = np.empty((n, IMAGE_HEIGHT, IMAGE_WIDTH, 3), np.uint8)
     labels = np.empty(n, np.int64)
     poses = np.empty((n, 3))
-    for i, tr in enumerate(tracks):
+    recovery = np.zeros(n, bool)
+    for i, tr in enumerate(tracks):  # one renderer per track; frames of a track in one batch
         idx = np.flatnonzero(which == i)
         if len(idx) == 0:
             continue
-        p = sample_poses(tr, len(idx), rng, heading_std=heading_std)
-        poses[idx] = p
+        p, rec = world_poses(tr, len(idx), rng, w)
+        poses[idx], recovery[idx] = p, rec
         labels[idx] = expert_actions(tr, p, lookahead=lookahead, deadband=deadband)
-        frames[idx] = Renderer(tr, camera).render_batch(p, rng, overrides=overrides)
+        apps = [sample_appearance(rng, w, camera) for _ in idx]
+        if overrides:
+            apps = [dataclasses.replace(a, **overrides) for a in apps]
+        frames[idx] = Renderer(tr, camera).render_batch(p, rng, apps)
     if return_info:
-        return frames, labels, {"poses": poses, "track_index": which}
+        return frames, labels, {"poses": poses, "track_index": which, "recovery": recovery, "tracks": tracks}
     return frames, labels

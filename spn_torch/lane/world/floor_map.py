@@ -40,6 +40,15 @@ class FloorMap:
         self.dist = dist.ravel()
         self.texture = tex.ravel()
 
+    @classmethod
+    def of(cls, track: Track) -> "FloorMap":
+        """The map of ``track``, built on first use and kept on the track (its geometry is fixed
+        once built), so renderers of one track share it."""
+        cached = track.__dict__.get("_floor_map")
+        if cached is None:
+            cached = track.__dict__["_floor_map"] = cls(track)
+        return cached
+
     def lookup(self, wx: np.ndarray, wy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bilinear distance and nearest texture at world points (any equal shapes);
         outside the map the distance is ``FAR`` and the texture 0."""

@@ -40,3 +40,19 @@ def glare(A: dict[str, np.ndarray], un: np.ndarray, vn: np.ndarray, rng: np.rand
     active = np.arange(k)[None, :, None] < A["glare_count"][:, None, None]
     blobs = np.exp(-((un - cx) ** 2 / (2 * sx**2) + (vn - cy) ** 2 / (2 * sy**2)))
     return (blobs * amp * active).sum(1) * A["glare_strength"][:, None]
+
+
+def shadows(A: dict[str, np.ndarray], un: np.ndarray, vn: np.ndarray) -> np.ndarray | None:
+    """Gain ``(n, P)`` of up to ``MAX_SHADOW`` soft-edged half-plane shadows per frame (the
+    robot's own, a person's, furniture): shadow ``k`` covers the pixels past the line at
+    ``shadow_offset[k]`` in direction ``shadow_angle[k]`` and takes away ``shadow_strength``
+    of the light, with an edge ``shadow_softness`` wide. None when no frame has a shadow."""
+    if not np.any(A["shadow_count"] > 0):
+        return None
+    k = Appearance.MAX_SHADOW
+    ang, off = A["shadow_angle"][:, :, None], A["shadow_offset"][:, :, None]  # (n, k, 1)
+    side = un * np.cos(ang) + vn * np.sin(ang) - off  # (n, k, P)
+    soft = np.maximum(A["shadow_softness"], 1e-3)[:, None, None]
+    cover = 1.0 / (1.0 + np.exp(-np.clip(side / soft, -30, 30)))
+    active = np.arange(k)[None, :, None] < A["shadow_count"][:, None, None]
+    return np.prod(1.0 - A["shadow_strength"][:, None, None] * cover * active, axis=1).astype(np.float32)

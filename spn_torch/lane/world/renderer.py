@@ -25,7 +25,7 @@ class Renderer:
     """Renders camera frames of ``track`` seen by ``camera``.
 
     Construction rasterizes the distance to the centreline on a 5 mm grid (plus a floor
-    texture); each frame is then a handful of vectorized numpy operations on the
+    texture), once per track (:meth:`FloorMap.of`); each frame is then a handful of vectorized numpy operations on the
     ``2x``-supersampled pixel grid.
     """
 
@@ -33,7 +33,7 @@ class Renderer:
         self.track = track
         self.camera = camera or Camera()
         self.rays = CameraRays(self.camera)
-        self.floor = FloorMap(track)
+        self.floor = FloorMap.of(track)
 
     def render(
         self,
@@ -69,7 +69,7 @@ class Renderer:
         rng = np.random.default_rng(seed)
         n = len(poses)
         if appearance is None:
-            apps = [Appearance.sample(rng) for _ in range(n)]
+            apps = [Appearance.sample(rng, camera=self.camera) for _ in range(n)]
         elif isinstance(appearance, Appearance):
             apps = [appearance] * n
         else:
@@ -87,20 +87,24 @@ class Renderer:
         """uint8 ``(n, H, W, 3)`` frames of poses ``(n, 3)``; per-frame randomness from ``rng``."""
         n = len(poses)
         if apps is None:
-            apps = [Appearance.sample(rng) for _ in range(n)]
+            apps = [Appearance.sample(rng, camera=self.camera) for _ in range(n)]
         A = stack_appearances(apps)
         cam, rays = self.camera, self.rays
         pitch = cam.pitch + A["pitch_offset"][:, None]
         height = cam.height + A["height_offset"][:, None]
-        hits = rays.cast(poses, pitch, height)
+        fov_scale = (np.tan((cam.hfov + A["hfov_offset"]) / 2) / np.tan(cam.hfov / 2)).astype(np.float32)[:, None]
+        hits = rays.cast(poses, pitch, height, A["roll"][:, None], fov_scale)
         dist, tex = self.floor.lookup(hits.wx, hits.wy)
-        surface = surface_colour(self.track, A, dist, tex)
+        surface = surface_colour(self.track, A, dist, tex, hits)
         # fade to background with distance and above the horizon
         fade = np.clip((hits.fwd - cam.max_range * 0.6) / (cam.max_range * 0.6), 0, 1)
         fade = np.where(hits.ground, fade, 1.0)[..., None]
         # everything below is smooth: continue at output resolution
         surface = rays.downsample(surface * (1 - fade))
         fade = rays.downsample(fade)
+        shadow = lighting.shadows(A, rays.un, rays.vn)
+        if shadow is not None:
+            surface = surface * shadow[..., None]
         img = surface + lighting.background(A, rays.un, rays.vn, rng) * fade
         img = img * lighting.shade(A, rays.un, rays.vn)[..., None]
         img = img + (lighting.glare(A, rays.un, rays.vn, rng) * (1 - 0.7 * fade[..., 0]))[..., None]

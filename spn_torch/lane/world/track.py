@@ -15,6 +15,8 @@ import numpy as np
 
 from spn_torch.lane.world.geometry import wrap_angle
 
+MARKINGS = ("edges", "centre_line")
+
 
 @dataclass
 class Track:
@@ -22,13 +24,16 @@ class Track:
 
     ``centerline``: ``(n, 2)`` points; the loop closes from the last point back to the
     first (do not repeat the first point). ``lane_width`` is the free lane between the
-    inner edges of the two white bands; ``band_width`` the width of each band.
+    inner edges of the two bands; ``band_width`` the width of each band. ``marking``:
+    ``"edges"`` (a band along each lane edge) or ``"centre_line"`` (one line of width
+    ``band_width`` on the centreline; the lane keeps its width, unmarked).
     """
 
     centerline: np.ndarray
     lane_width: float = 0.35
     band_width: float = 0.12
     name: str = "track"
+    marking: str = "edges"
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.centerline, dtype=np.float64)
@@ -44,6 +49,8 @@ class Track:
         pts, seg, seg_len = pts[keep], seg[keep], seg_len[keep]
         if not (self.lane_width > 0 and self.band_width > 0):
             raise ValueError("Track lane_width and band_width must be positive")
+        if self.marking not in MARKINGS:
+            raise ValueError(f"Track marking must be one of {list(MARKINGS)}, got {self.marking!r}")
         self.centerline = pts
         self._seg = seg
         self._seg_len = seg_len
@@ -51,6 +58,11 @@ class Track:
         self._seg_heading = np.arctan2(seg[:, 1], seg[:, 0])
 
     # ----- geometry -----------------------------------------------------------------
+
+    @property
+    def marked_width(self) -> float:
+        """Width of the lane plus its markings (m): two parts of the track closer than this overlap."""
+        return self.lane_width + (2 * self.band_width if self.marking == "edges" else 0.0)
 
     @property
     def length(self) -> float:
@@ -117,60 +129,29 @@ class Track:
         s = self._cum[j] + u[r, j] * self._seg_len[j]
         return s, d, self._seg_heading[j]
 
-    # ----- JSON -----------------------------------------------------------------------
+    # ----- JSON (see :mod:`spn_torch.lane.world.track_json`) ----------------------
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "name": self.name,
-            "lane_width": float(self.lane_width),
-            "band_width": float(self.band_width),
-            "centerline": np.round(self.centerline, 6).tolist(),
-        }
+        """The track as a JSON-able dict (the format :meth:`from_dict` reads)."""
+        from spn_torch.lane.world.track_json import track_to_dict
+
+        return track_to_dict(self)
 
     def to_json(self, path: str | Path) -> None:
-        """Write the track as JSON: ``{"name", "lane_width", "band_width", "centerline"}``."""
+        """Write the track as JSON: ``{"name", "lane_width", "band_width", "marking", "crossings",
+        "centerline"}``."""
         Path(path).write_text(json.dumps(self.to_dict(), indent=1))
 
     @classmethod
     def from_dict(cls, obj: Any, source: str = "<dict>") -> "Track":
-        if not isinstance(obj, dict):
-            raise ValueError(f"{source}: track JSON must be an object, got {type(obj).__name__}")
-        if "centerline" not in obj:
-            raise ValueError(f"{source}: missing required field 'centerline'")
-        unknown = set(obj) - {"name", "lane_width", "band_width", "centerline"}
-        if unknown:
-            raise ValueError(f"{source}: unknown field(s) {sorted(unknown)}")
-        try:
-            pts = np.asarray(obj["centerline"], dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{source}: field 'centerline' must be a list of [x, y] numbers ({exc})") from None
-        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 3:
-            raise ValueError(f"{source}: field 'centerline' must be a list of >= 3 [x, y] pairs, got shape {pts.shape}")
-        kw: dict[str, Any] = {}
-        for key in ("lane_width", "band_width"):
-            if key in obj:
-                v = obj[key]
-                if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0:
-                    raise ValueError(f"{source}: field {key!r} must be a positive number, got {v!r}")
-                kw[key] = float(v)
-        name = obj.get("name", Path(source).stem)
-        if not isinstance(name, str):
-            raise ValueError(f"{source}: field 'name' must be a string, got {name!r}")
-        try:
-            return cls(pts, name=name, **kw)
-        except ValueError as exc:
-            raise ValueError(f"{source}: {exc}") from None
+        """A checked track from its JSON dict; :class:`TrackError` names ``source`` and the field."""
+        from spn_torch.lane.world.track_json import track_from_dict
+
+        return track_from_dict(obj, source)
 
     @classmethod
     def from_json(cls, path: str | Path) -> "Track":
         """Load a track written by :meth:`to_json` (or by hand). Errors name the file/field."""
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise ValueError(f"{path}: cannot read track file ({exc.strerror})") from None
-        try:
-            obj = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: invalid JSON ({exc})") from None
-        return cls.from_dict(obj, source=str(path))
+        from spn_torch.lane.world.track_json import read_track_json
+
+        return read_track_json(path)

@@ -1,0 +1,129 @@
+"""Draws from a :class:`WorldConfig`: tracks, per-frame appearances, poses with recovery poses."""
+
+from __future__ import annotations
+
+import colorsys
+import math
+
+import numpy as np
+
+from spn_torch.lane.world.appearance import FLOOR_PATTERNS, Appearance
+from spn_torch.lane.world.camera import Camera
+from spn_torch.lane.world.config import WorldConfig
+from spn_torch.lane.world.procedural import procedural_track
+from spn_torch.lane.world.track import Track
+
+DEFAULT_WORLD = WorldConfig()
+
+
+def _pick(weights: tuple[tuple[str, float], ...], rng: np.random.Generator) -> str:
+    names = [k for k, _ in weights]
+    w = np.array([v for _, v in weights], dtype=np.float64)
+    return names[int(rng.choice(len(names), p=w / w.sum()))]
+
+
+def _uniform(r: tuple[float, float], rng: np.random.Generator) -> float:
+    return float(rng.uniform(r[0], r[1]))
+
+
+def hsv_to_bgr(hue_deg: float, saturation: float, value: float) -> tuple[float, float, float]:
+    """BGR (0-255) of a colour given by hue (degrees), saturation (0-1) and value (0-255)."""
+    r, g, b = colorsys.hsv_to_rgb((hue_deg % 360.0) / 360.0, saturation, value / 255.0)
+    return (255.0 * b, 255.0 * g, 255.0 * r)
+
+
+def paper_bgr(value: float, blue_ratio: float) -> tuple[float, float, float]:
+    """White paper of brightest channel ``value`` and blue / red ratio ``blue_ratio``; green halfway."""
+    if blue_ratio >= 1.0:
+        b, r = value, value / blue_ratio
+    else:
+        b, r = value * blue_ratio, value
+    return (b, (b + r) / 2, r)
+
+
+def sample_track(rng: np.random.Generator, world: WorldConfig | None = None) -> Track:
+    """One procedural track: kind, lane and band widths, marking and corners drawn from ``world``."""
+    w = world or DEFAULT_WORLD
+    kind = _pick(w.track_kinds, rng)
+    lane = _uniform(w.lane_width_m, rng)
+    centre = rng.random() < w.centre_line_prob
+    if centre:
+        band = _uniform(w.centre_line_m, rng)
+    else:
+        lo, hi = w.band_width_m
+        band = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+    return procedural_track(kind, rng, lane, band, "centre_line" if centre else "edges", w.sharp_corner_prob,
+                            w.corner_radius_m)
+
+
+def sample_appearance(rng: np.random.Generator, world: WorldConfig | None = None,
+                      camera: Camera | None = None) -> Appearance:
+    """One frame's appearance drawn from ``world``; camera height / pitch / field of view are
+    drawn as absolute values and stored as offsets from ``camera`` (default ``Camera()``)."""
+    w, cam = world or DEFAULT_WORLD, camera or Camera()
+    u = lambda r: _uniform(r, rng)  # noqa: E731
+    if rng.random() < w.other_floor_prob:
+        hue, sat = rng.uniform(0.0, 360.0), rng.uniform(0.0, 0.5)
+    else:
+        hue, sat = u(w.floor_hue_deg), u(w.floor_saturation)
+    floor = hsv_to_bgr(hue, sat, u(w.floor_value))
+    if rng.random() < w.tape_prob:
+        band = hsv_to_bgr(rng.uniform(0.0, 360.0), u(w.tape_saturation), u(w.tape_value))
+    else:
+        band = paper_bgr(u(w.paper_value), u(w.paper_blue))
+    background = tuple(float(v) for v in np.clip(u(w.background_value) + rng.normal(0, 8, 3), 0, 255))
+    pattern = FLOOR_PATTERNS.index(_pick(w.floor_patterns, rng))
+    n_shadow = int(rng.integers(int(w.shadow_count[0]), int(w.shadow_count[1]) + 1))
+    blur = u(w.motion_blur_px) if rng.random() < w.motion_blur_prob else 0.0
+    return Appearance(
+        floor_bgr=floor,
+        band_bgr=band,
+        background_bgr=background,
+        light=u(w.light),
+        gradient=(float(rng.normal(0, w.gradient)), float(rng.normal(0, w.gradient))),
+        vignette=u(w.vignette),
+        texture=u(w.floor_texture),
+        glare_count=int(rng.integers(int(w.glare_count[0]), int(w.glare_count[1]) + 1)),
+        glare_strength=u(w.glare_strength),
+        noise_sigma=u(w.noise_sigma),
+        blur_sigma=u(w.blur_sigma_px),
+        pitch_offset=math.radians(u(w.camera_pitch_deg)) - cam.pitch,
+        height_offset=u(w.camera_height_m) - cam.height,
+        roll=math.radians(u(w.camera_roll_deg)),
+        hfov_offset=math.radians(u(w.camera_hfov_deg)) - cam.hfov,
+        floor_pattern=pattern,
+        pattern_contrast=u(w.pattern_contrast) if pattern else 0.0,
+        pattern_scale=u(w.pattern_scale_m),
+        pattern_angle=float(rng.uniform(0, math.pi)),
+        shadow_count=n_shadow,
+        shadow_strength=u(w.shadow_strength),
+        shadow_softness=u(w.shadow_softness),
+        shadow_angle=(float(rng.uniform(0, 2 * math.pi)), float(rng.uniform(0, 2 * math.pi))),
+        shadow_offset=(float(rng.uniform(-0.2, 0.5)), float(rng.uniform(-0.2, 0.5))),
+        motion_blur=blur,
+        motion_angle=float(rng.normal(0, 0.35)),
+    )
+
+
+def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConfig | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Poses ``(n, 3)`` and a recovery mask ``(n,)`` bool.
+
+    Normal poses: uniform arc length, lateral offset uniform within ``lateral_frac`` of the
+    half lane, Gaussian heading offset (``heading_std_deg``). Recovery poses (share
+    ``recovery_prob``): lateral offset ``recovery_offset_frac`` x (half lane + band) to either
+    side, heading offset uniform within +-``recovery_heading_deg``. Either kind drives the
+    track the other way round with probability ``reverse_prob``.
+    """
+    w = world or DEFAULT_WORLD
+    s = rng.uniform(0, track.length, n)
+    recovery = rng.random(n) < w.recovery_prob
+    normal_d = rng.uniform(-1, 1, n) * w.lateral_frac * track.lane_width / 2
+    normal_h = rng.normal(0, math.radians(w.heading_std_deg), n)
+    reach = track.lane_width / 2 + (track.band_width if track.marking == "edges" else 0.0)
+    lo, hi = w.recovery_offset_frac
+    rec_d = rng.uniform(lo, hi, n) * reach * np.where(rng.random(n) < 0.5, -1.0, 1.0)
+    rec_h = rng.uniform(-1, 1, n) * math.radians(w.recovery_heading_deg)
+    d = np.where(recovery, rec_d, normal_d)
+    h = np.where(recovery, rec_h, normal_h) + np.where(rng.random(n) < w.reverse_prob, np.pi, 0.0)
+    return track.pose_at(s, d, h), recovery

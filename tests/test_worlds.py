@@ -1,0 +1,178 @@
+"""Training worlds: every world parameter is checked, documented and changes the frames; recovery
+poses get the expert's corrective labels; procedural tracks are drivable."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from omegaconf import OmegaConf
+
+from spn_torch.lane.datasets import load_lane_data
+from spn_torch.lane.sim_tracks import track_from_pieces
+from spn_torch.lane.world.config import WorldConfig, WorldConfigError, fields_markdown
+from spn_torch.lane.world.constants import LEFT, RIGHT, UP
+from spn_torch.lane.world.dataset import make_dataset
+from spn_torch.lane.world.expert import expert_actions
+from spn_torch.lane.world.procedural import KINDS, procedural_track
+from spn_torch.lane.world.sampling import world_poses
+from spn_torch.lane.world.shapes import square_track
+from spn_torch.lane.world.track import Track
+from spn_torch.lane.world.track_checks import check_track
+
+REPO = Path(__file__).resolve().parents[1]
+FIELDS = {f.name: f.metadata["spec"] for f in dataclasses.fields(WorldConfig)}
+DEFAULT = WorldConfig()
+
+# What makes a field matter: a field that only acts in some worlds is tested in such a world.
+CONTEXT = {
+    "band_width_m": {"centre_line_prob": 0.0},
+    "centre_line_m": {"centre_line_prob": 1.0},
+    "sharp_corner_prob": {"track_kinds": {"blocks": 1}, "corner_radius_m": 0.6},
+    "corner_radius_m": {"track_kinds": {"blocks": 1}, "sharp_corner_prob": 0.0},
+    "paper_value": {"tape_prob": 0.0},
+    "paper_blue": {"tape_prob": 0.0},
+    "tape_saturation": {"tape_prob": 1.0},
+    "tape_value": {"tape_prob": 1.0},
+    "floor_hue_deg": {"other_floor_prob": 0.0},
+    "floor_saturation": {"other_floor_prob": 0.0},
+    "pattern_contrast": {"floor_patterns": {"plain": 0, "planks": 1}},
+    "pattern_scale_m": {"floor_patterns": {"plain": 0, "tiles": 1}},
+    "glare_strength": {"glare_count": 4},
+    "shadow_strength": {"shadow_count": 2},
+    "shadow_softness": {"shadow_count": 2, "shadow_strength": 0.6},
+    "motion_blur_px": {"motion_blur_prob": 1.0},
+    "lateral_frac": {"recovery_prob": 0.0},
+    "heading_std_deg": {"recovery_prob": 0.0},
+    "recovery_offset_frac": {"recovery_prob": 1.0},
+    "recovery_heading_deg": {"recovery_prob": 1.0},
+}
+TRACK_FIELDS = [k for k, s in FIELDS.items() if s.per == "track"]
+
+
+def _ends(name: str) -> tuple:
+    """Two allowed values of a field, as far apart as its range allows."""
+    spec = FIELDS[name]
+    if spec.shape == "weights":
+        return {spec.choices[0]: 1}, {spec.choices[-1]: 1}
+    lo, hi = spec.bounds
+    if name == "lane_width_m":
+        hi = 0.6  # wider lanes need wider procedural tracks; this is far enough
+    if name == "corner_radius_m":
+        hi = 0.6
+    if name == "band_width_m":
+        hi = 0.25
+    if name == "floor_hue_deg":
+        hi = 180.0  # 360 is 0 again
+    return lo, hi
+
+
+def _frames(world: dict, track: Track | None) -> np.ndarray:
+    if track is None:
+        return make_dataset(3, seed=3, n_tracks=1, world=world)[0]
+    return make_dataset(3, seed=3, track=track, world=world)[0]
+
+
+@pytest.fixture(scope="module")
+def small_track() -> Track:
+    """A 2.4 m oval: its renderer is quick to build."""
+    return track_from_pieces({"name": "oval", "lane_width": 0.35, "band_width": 0.1, "pieces": [
+        {"straight": 0.3}, {"arc": 0.45, "angle": 180}, {"straight": 0.3}, {"arc": 0.45, "angle": 180}]})
+
+
+def test_synthetic_config_holds_the_defaults():
+    cfg = OmegaConf.load(REPO / "configs" / "data" / "synthetic.yaml")
+    assert WorldConfig.from_mapping(cfg.world, where="data.world") == DEFAULT
+    assert set(cfg.world) == set(FIELDS)
+
+
+def test_docs_list_every_world_parameter():
+    text = (REPO / "docs" / "data.md").read_text()
+    assert fields_markdown() in text, "regenerate the table in docs/data.md with fields_markdown()"
+
+
+@pytest.mark.parametrize("name", sorted(FIELDS))
+def test_each_world_parameter_changes_the_frames(name, small_track):
+    base = dict(CONTEXT.get(name, {}))
+    a, b = _ends(name)
+    track = None if name in TRACK_FIELDS else small_track
+    fa = _frames({**base, name: a}, track)
+    fb = _frames({**base, name: b}, track)
+    assert not np.array_equal(fa, fb), f"{name}: {a} and {b} render the same frames"
+
+
+@pytest.mark.parametrize("name", sorted(FIELDS))
+def test_values_outside_the_allowed_range_name_the_field(name):
+    spec = FIELDS[name]
+    if spec.shape == "weights":
+        bad = [{spec.choices[0]: -1}, {"nonsense": 1}, {k: 0 for k in spec.choices}]
+    else:
+        lo, hi = spec.bounds
+        bad = [hi + 1.0, lo - 1.0, "x"] + ([[hi, lo - 1]] if spec.shape == "range" else [])
+    for value in bad:
+        with pytest.raises(WorldConfigError, match=rf"data\.world\.{name}"):
+            WorldConfig.from_mapping({name: value}, where="data.world")
+    if spec.shape == "range":  # the ends of the allowed range are accepted
+        lo, hi = spec.bounds
+        assert getattr(WorldConfig.from_mapping({name: [lo, hi]}), name) == (lo, hi)
+
+
+def test_unknown_world_field_and_bad_data_config_are_named():
+    with pytest.raises(WorldConfigError, match=r"unknown field.*'camera_tilt'"):
+        WorldConfig.from_mapping({"camera_tilt": 3}, where="data.world")
+    with pytest.raises(WorldConfigError, match=r"data\.world\.camera_pitch_deg: 70 is outside"):
+        load_lane_data({"source": "synthetic", "n_train": 3, "n_test": 3, "world": {"camera_pitch_deg": [5, 70]}})
+
+
+def test_data_config_world_reaches_the_frames():
+    cfg = {"source": "synthetic", "n_train": 6, "n_test": 3, "tracks": 1, "seed": 0}
+    smooth = {"track_kinds": {"smooth": 1}}
+    plain = load_lane_data({**cfg, "world": smooth})
+    dark = load_lane_data({**cfg, "world": {**smooth, "light": 0.2}})
+    assert dark.train_frames.mean() < 0.5 * plain.train_frames.mean()
+    assert np.array_equal(plain.train_labels, dark.train_labels)
+
+
+def test_recovery_poses_get_the_experts_corrective_label():
+    track = square_track()  # 2.4 m sides; arc length 0.3-2.0 of each side is straight ahead
+    world = WorldConfig.from_mapping({"recovery_prob": 1.0, "reverse_prob": 0.0})
+    poses, recovery = world_poses(track, 1500, np.random.default_rng(1), world)
+    assert recovery.all()
+    s, d, tangent = track.project(poses[:, :2])
+    h = (poses[:, 2] - tangent + np.pi) % (2 * np.pi) - np.pi
+    straight = (s % 2.4 > 0.4) & (s % 2.4 < 2.0)
+    reach = track.lane_width / 2 + track.band_width
+    assert np.abs(d[straight]).min() >= 0.5 * reach - 1e-9 and np.abs(d[straight]).max() <= reach + 1e-9
+    assert np.abs(h[straight]).max() <= math.radians(50) + 1e-9
+    labels = expert_actions(track, poses)
+    drifting_left = straight & (d > 0) & (h > 0.05)  # left of the lane and heading further left
+    drifting_right = straight & (d < 0) & (h < -0.05)
+    assert drifting_left.sum() > 50 and drifting_right.sum() > 50
+    assert (labels[drifting_left] == RIGHT).all() and (labels[drifting_right] == LEFT).all()
+    # the data set labels its recovery frames with the same expert
+    frames, y, info = make_dataset(30, seed=4, track=track, world={"recovery_prob": 0.5}, return_info=True)
+    assert 0 < info["recovery"].sum() < 30
+    assert np.array_equal(y, expert_actions(track, info["poses"]))
+    assert set(np.unique(y[info["recovery"]])) <= {UP, LEFT, RIGHT}
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_procedural_tracks_are_drivable_shapes(kind):
+    rng = np.random.default_rng(7)
+    for _ in range(2):
+        track = procedural_track(kind, rng, float(rng.uniform(0.26, 0.45)), float(rng.uniform(0.025, 0.2)))
+        check_track(track, kind)  # no crossing, no overlapping lanes, lane wider than the robot
+        assert track.name == kind and track.length > 4.0
+
+
+def test_blocks_tracks_have_sharp_corners_both_ways():
+    track = procedural_track("blocks", np.random.default_rng(3), 0.35, 0.1, sharp_prob=1.0)
+    seg = np.diff(np.r_[track.centerline, track.centerline[:1]], axis=0)
+    heading = np.arctan2(seg[:, 1], seg[:, 0])
+    turn = (np.diff(np.r_[heading, heading[:1]]) + np.pi) % (2 * np.pi) - np.pi
+    corners = turn[np.abs(turn) > 0.1]
+    assert np.allclose(np.abs(corners), np.pi / 2, atol=1e-6)
+    assert (corners > 0).sum() > (corners < 0).sum() > 0  # left turns (counterclockwise loop) and right turns
