@@ -21,6 +21,7 @@ import numpy as np
 from deploy.spec import ACTIONS, INPUT_SHAPE
 from spn_torch.lane.data import DataError, LoadReport, balanced_draw, load_npy_split, load_pi_car_recording
 from spn_torch.lane.render import make_dataset
+from spn_torch.lane.world.config import WorldConfig
 
 EMPTY_FRAMES = np.zeros((0, *INPUT_SHAPE), np.uint8)
 EMPTY_LABELS = np.zeros(0, np.int64)
@@ -79,11 +80,13 @@ def count_field(cfg: Mapping[str, Any], key: str, default: int | None, allow_non
 def _synthetic(cfg: Mapping[str, Any]) -> LaneData:
     seed = int(cfg.get("seed", 0))
     tracks = count_field(cfg, "tracks", 8, minimum=1)
+    world = WorldConfig.from_mapping(cfg.get("world"), where="data.world")  # errors name data.world.<field>
     # disjoint seeds give disjoint procedural tracks for train, test and validation
-    train = make_dataset(count_field(cfg, "n_train", 500), seed=seed * 3 + 1, n_tracks=tracks)
-    test = make_dataset(count_field(cfg, "n_test", 500), seed=seed * 3 + 2, n_tracks=tracks)
+    train = make_dataset(count_field(cfg, "n_train", 500), seed=seed * 3 + 1, n_tracks=tracks, world=world)
+    test = make_dataset(count_field(cfg, "n_test", 500), seed=seed * 3 + 2, n_tracks=tracks, world=world)
     n_valid = count_field(cfg, "n_valid", 0, allow_none=True) or 0
-    valid = make_dataset(n_valid, seed=seed * 3 + 3, n_tracks=tracks) if n_valid else (EMPTY_FRAMES, EMPTY_LABELS)
+    valid = (make_dataset(n_valid, seed=seed * 3 + 3, n_tracks=tracks, world=world) if n_valid
+             else (EMPTY_FRAMES, EMPTY_LABELS))
     return LaneData("synthetic", *train, *test, *valid)
 
 
