@@ -33,10 +33,23 @@ def test_invalid_field_is_named(field, value):
         WeightLearningConfig(**{field: value})
 
 
-def test_adam_only_for_soft_methods():
+def test_adam_only_for_gradient_methods():
     WeightLearningConfig(method="d", optimizer="adam")
+    WeightLearningConfig(method="hd", optimizer="adam")  # tensorized networks learn their logits with it
     with pytest.raises(ValueError, match="'optimizer'"):
-        WeightLearningConfig(method="hd", optimizer="adam")
+        WeightLearningConfig(method="em", optimizer="adam")
+
+
+def test_compiled_hard_gd_refuses_adam():
+    from spn_torch.compile import compile_spn
+    from spn_torch.learning.hard import HardLearner
+    from spn_torch.learning.model import FullModel
+    from spn_torch.learning.toy import correlated_problem
+
+    graph, _ = correlated_problem(50)
+    model = FullModel(compile_spn(graph), 0, 2)
+    with pytest.raises(ValueError, match="'sgd'"):
+        HardLearner(model, WeightLearningConfig(method="hd", optimizer="adam"))
 
 
 def test_from_dict_rejects_unknown_keys_and_round_trips():

@@ -73,12 +73,15 @@ class WeightLearningConfig:
             ``x_val`` is given (0: none).
         learn_leaves: soft methods also learn the categorical leaf tables (entries above log 0
             of non-indicator leaves) and the Gaussian means / log standard deviations.
-        optimizer: "sgd" (the paper's plain update, in w-space) or "adam" (soft methods only,
-            on the log-weights).
+        optimizer: "sgd" (the paper's plain update, in w-space) or "adam" (gradient methods; on
+            the log-weights; for compiled networks the soft methods only, tensorized networks
+            also "hg"/"hd" on their logits).
         seed: seed of the shuffling and of the validation split.
         reduce: with fixed leaves, train the small network above the sum-free blocks over block
             values computed once (exact, see :mod:`spn_torch.learning.reduce`); False runs
             every update on the full network.
+        hybrid: weight lambda of a generative term in the discriminative objective of tensorized
+            networks: ``log P(y | x) + lambda * log P(x, y) / num_vars`` (0: purely discriminative).
     """
 
     method: str = "g"
@@ -96,14 +99,15 @@ class WeightLearningConfig:
     optimizer: str = "sgd"
     seed: int = 0
     reduce: bool = True
+    hybrid: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", parse_method(self.method))
         opt = str(self.optimizer).lower()
         object.__setattr__(self, "optimizer", opt)
         _check(opt in OPTIMIZERS, "optimizer", self.optimizer, f"one of {OPTIMIZERS}")
-        _check(opt == "sgd" or self.method in SOFT_METHODS, "optimizer", self.optimizer,
-               f"'sgd' for method {self.method!r} (adam is for the soft methods 'g' and 'd')")
+        _check(opt == "sgd" or self.method in SOFT_METHODS + HARD_METHODS, "optimizer", self.optimizer,
+               f"'sgd' for method {self.method!r} (adam is for the gradient methods 'g', 'd', 'hg', 'hd')")
         _check(_finite(self.lr) and self.lr > 0, "lr", self.lr, "a finite number > 0")
         _check(_int(self.epochs) and self.epochs >= 0, "epochs", self.epochs, "an integer >= 0")
         _check(_int(self.batch_size) and self.batch_size >= 1, "batch_size", self.batch_size, "an integer >= 1")
@@ -118,6 +122,7 @@ class WeightLearningConfig:
         _check(isinstance(self.learn_leaves, bool), "learn_leaves", self.learn_leaves, "a bool")
         _check(isinstance(self.reduce, bool), "reduce", self.reduce, "a bool")
         _check(_int(self.seed), "seed", self.seed, "an integer")
+        _check(_finite(self.hybrid) and self.hybrid >= 0, "hybrid", self.hybrid, "a finite number >= 0")
 
     @property
     def discriminative(self) -> bool:

@@ -7,7 +7,7 @@ weights. A sum node that no MPE tree reached keeps its weights when ``smoothing`
 
 from __future__ import annotations
 
-from typing import Any, List, Optional
+from typing import TYPE_CHECKING, Any, List, Optional, Union
 
 import torch
 from torch import Tensor
@@ -15,11 +15,14 @@ from torch import Tensor
 from spn_torch.learning.config import WeightLearningConfig
 from spn_torch.learning.weights import all_weights, write_weights
 
+if TYPE_CHECKING:
+    from spn_torch.learning.model import FullModel, ReducedModel
+
 
 class HardEM:
     """Accumulate counts with :meth:`step`, apply the M-step with :meth:`end_epoch`."""
 
-    def __init__(self, model: Any, config: WeightLearningConfig) -> None:
+    def __init__(self, model: Union["FullModel", "ReducedModel"], config: WeightLearningConfig) -> None:
         self.model, self.cfg = model, config
         self.spn = model.net
         self.counts: Optional[List[Tensor]] = None

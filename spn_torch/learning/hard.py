@@ -9,7 +9,7 @@ sum_b [log M(x_b, y_b) - log M(x_b)]. Counts come from one batched top-down pass
 
 from __future__ import annotations
 
-from typing import Any, List, Optional
+from typing import TYPE_CHECKING, Any, List, Optional, Union
 
 import torch
 from torch import Tensor
@@ -18,6 +18,9 @@ from spn_torch.learning.config import WeightLearningConfig
 from spn_torch.learning.evaluate import labels_of
 from spn_torch.learning.weights import all_weights, gradient_step
 from spn_torch.network import CompiledSPN
+
+if TYPE_CHECKING:
+    from spn_torch.learning.model import FullModel, ReducedModel
 
 
 def hide_class(x: Tensor, class_var: int) -> Tensor:
@@ -50,9 +53,15 @@ def hard_objective(spn: CompiledSPN, x: Tensor, class_var: int, discriminative: 
 class HardLearner:
     """One hard-gradient update per mini-batch: w += lr * counts / w, L2, floor, renormalize."""
 
-    def __init__(self, model: Any, config: WeightLearningConfig) -> None:
+    def __init__(self, model: Union["FullModel", "ReducedModel"], config: WeightLearningConfig) -> None:
+        if config.optimizer != "sgd":
+            raise ValueError(f"method {config.method!r} on a compiled network updates in w-space with 'sgd'; "
+                             f"optimizer {config.optimizer!r} is for its soft methods 'g' and 'd'")
         self.model, self.cfg = model, config
         self.spn = model.net
+
+    def end_epoch(self) -> None:
+        """Nothing happens between epochs."""
 
     def close(self) -> None:
         """Nothing to restore."""

@@ -13,14 +13,28 @@ from typing import Any, Dict, Iterator, List, Tuple
 import torch
 from torch import Tensor
 
+from spn_torch.learning.config import HARD_METHODS, SOFT_METHODS, WeightLearningConfig
 from spn_torch.learning.data import Rows, iter_batches
+from spn_torch.learning.em import HardEM
 from spn_torch.learning.evaluate import _batches, evaluate, labels_of
-from spn_torch.learning.hard import hard_counts
+from spn_torch.learning.hard import HardLearner, hard_counts
+from spn_torch.learning.protocols import WeightLearner
 from spn_torch.learning.reduce import ReducedNetwork, block_values
-from spn_torch.learning.soft import soft_objective
+from spn_torch.learning.soft import SoftLearner, soft_objective
 from spn_torch.network import CompiledSPN
 
 EVAL_BATCH: int = 256
+
+
+def compiled_learner(model: "FullModel | ReducedModel", config: WeightLearningConfig) -> WeightLearner:
+    """The per-batch updater of ``config.method`` for a compiled network's model."""
+    if config.method in SOFT_METHODS:
+        return SoftLearner(model, config)
+    if config.method in HARD_METHODS:
+        return HardLearner(model, config)
+    if config.method == "em":
+        return HardEM(model, config)
+    raise ValueError(f"method {config.method!r} has no learner (method 's' keeps the weights)")
 
 
 class FullModel:
@@ -45,6 +59,9 @@ class FullModel:
 
     def evaluate(self, data: Rows) -> Dict[str, float]:
         return evaluate(self.spn, data, self.class_var, self.num_classes, EVAL_BATCH)
+
+    def make_learner(self, config: WeightLearningConfig) -> WeightLearner:
+        return compiled_learner(self, config)
 
     def finish(self) -> None:
         """Nothing to copy: ``net`` is the caller's network."""
@@ -119,6 +136,9 @@ class ReducedModel:
             correct += int((joint.argmax(dim=1) == y).sum())
         n = int(v_all.shape[0])
         return {"ll": ll / n, "cll": cll / n, "acc": correct / n, "n": n}
+
+    def make_learner(self, config: WeightLearningConfig) -> WeightLearner:
+        return compiled_learner(self, config)
 
     def finish(self) -> None:
         """Copy the learned weights into the caller's network."""

@@ -11,9 +11,10 @@ the config as text ``config``.
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, Optional
+from typing import Any, Dict, List, Optional
 
 import torch
+from torch import Tensor
 from tqdm.auto import tqdm
 
 from spn_torch.learning.weights import layer_weights
@@ -26,8 +27,12 @@ EPOCH_TAGS: Dict[str, str] = {
 }
 
 
-def network_size(spn: CompiledSPN) -> Dict[str, int]:
-    """Edges, sum nodes, real sum edges and buffer columns of ``spn``."""
+def network_size(spn: torch.nn.Module) -> Dict[str, int]:
+    """Edges, sum nodes, real sum edges and buffer columns of ``spn`` (tensorized networks:
+    their :meth:`size_stats`)."""
+    if hasattr(spn, "size_stats"):
+        st = spn.size_stats()
+        return {"edges": st["edges"], "sum_nodes": st["sum_nodes"], "sum_edges": st["sum_weights"]}
     layers = spn.sum_layers()
     return {
         "edges": spn.num_edges(),
@@ -37,7 +42,15 @@ def network_size(spn: CompiledSPN) -> Dict[str, int]:
     }
 
 
-def log_start(writer: Any, spn: CompiledSPN, config: Dict[str, Any]) -> None:
+def weight_tensors(spn: torch.nn.Module) -> List[Tensor]:
+    """The sum weights of every sum layer (compiled: real edges; tensorized: every stage and the prior), flat."""
+    if hasattr(spn, "size_stats"):
+        params = spn.log_params()
+        return [torch.exp(p.detach()).reshape(-1).float().cpu() for p in params[1:]]
+    return [layer_weights(layer)[layer.mask].float().cpu() for layer in spn.sum_layers()]
+
+
+def log_start(writer: Any, spn: torch.nn.Module, config: Dict[str, Any]) -> None:
     """Network size scalars (step 0) and the config as text."""
     if writer is None:
         return
@@ -46,7 +59,7 @@ def log_start(writer: Any, spn: CompiledSPN, config: Dict[str, Any]) -> None:
     writer.add_text("config", "  \n".join(f"{k}: {v}" for k, v in config.items()), 0)
 
 
-def log_epoch(writer: Any, spn: CompiledSPN, record: Dict[str, float]) -> None:
+def log_epoch(writer: Any, spn: torch.nn.Module, record: Dict[str, float]) -> None:
     """Per-epoch scalars (NaN validation values are skipped) and sum-weight histograms."""
     if writer is None:
         return
@@ -55,10 +68,8 @@ def log_epoch(writer: Any, spn: CompiledSPN, record: Dict[str, float]) -> None:
         v = record.get(key)
         if v is not None and not math.isnan(float(v)):
             writer.add_scalar(tag, float(v), epoch)
-    ws = []
-    for i, layer in enumerate(spn.sum_layers()):
-        w = layer_weights(layer)[layer.mask].float().cpu()
-        ws.append(w)
+    ws = weight_tensors(spn)
+    for i, w in enumerate(ws):
         writer.add_histogram(f"weights/layer_{i}", w, epoch)
     if ws:
         writer.add_histogram("weights/all", torch.cat(ws), epoch)

@@ -8,7 +8,7 @@ the paper's update is in w-space, so the "sgd" step uses d obj / d w = (d obj / 
 
 from __future__ import annotations
 
-from typing import Any, List, Optional, Tuple
+from typing import TYPE_CHECKING, Any, List, Optional, Tuple, Union
 
 import torch
 from torch import Tensor
@@ -18,6 +18,9 @@ from spn_torch.learning.evaluate import labels_of
 from spn_torch.learning.weights import all_weights, gradient_step, layer_weights, write_weights
 from spn_torch.logspace import LOG_ZERO
 from spn_torch.network import CompiledSPN
+
+if TYPE_CHECKING:
+    from spn_torch.learning.model import FullModel, ReducedModel
 
 MIN_LOG_STD: float = -9.0  # Gaussian std floor exp(-9) ~ 1.2e-4
 
@@ -70,7 +73,7 @@ class SoftLearner:
     the leaves' ``requires_grad`` flags.
     """
 
-    def __init__(self, model: Any, config: WeightLearningConfig) -> None:
+    def __init__(self, model: Union["FullModel", "ReducedModel"], config: WeightLearningConfig) -> None:
         self.model, self.cfg = model, config
         self.spn = spn = model.net
         self.disc = config.discriminative
@@ -92,6 +95,9 @@ class SoftLearner:
         self.opt: Optional[torch.optim.Optimizer] = None
         if config.optimizer == "adam":
             self.opt = torch.optim.Adam([m.log_weights for m in self.layers] + self.leaves, lr=config.lr)
+
+    def end_epoch(self) -> None:
+        """Nothing happens between epochs."""
 
     def close(self) -> None:
         """Restore the leaf parameters' ``requires_grad`` flags."""

@@ -8,32 +8,26 @@ from typing import Any, Optional, Tuple, Union
 import torch
 from torch import Tensor
 
-from spn_torch.learning.config import HARD_METHODS, SOFT_METHODS, WeightLearningConfig
+from spn_torch.learning.config import WeightLearningConfig
 from spn_torch.learning.data import Rows, check_rows, split_validation
-from spn_torch.learning.em import HardEM
-from spn_torch.learning.hard import HardLearner
 from spn_torch.learning.history import History
 from spn_torch.learning.model import FullModel, ReducedModel
 from spn_torch.learning.monitor import ProgressBar, log_epoch, log_start, log_step
+from spn_torch.learning.protocols import TrainableModel
 from spn_torch.learning.reduce import reduce_network
-from spn_torch.learning.soft import SoftLearner
+from spn_torch.learning.tensorized import TensorizedModel
 from spn_torch.learning.weights import floor_weights, restore, snapshot
 from spn_torch.network import CompiledSPN
+from spn_torch.tensorized.network import TensorizedSPN
+
+Network = Union[CompiledSPN, TensorizedSPN]
 
 
-def make_learner(model: Any, config: WeightLearningConfig) -> Any:
-    """The per-batch updater of ``config.method`` (None for "s")."""
-    if config.method in SOFT_METHODS:
-        return SoftLearner(model, config)
-    if config.method in HARD_METHODS:
-        return HardLearner(model, config)
-    if config.method == "em":
-        return HardEM(model, config)
-    return None
-
-
-def make_model(spn: CompiledSPN, class_var: int, num_classes: int, config: WeightLearningConfig) -> Any:
-    """The reduced model when ``config.reduce`` and the leaves stay fixed, else the full one."""
+def make_model(spn: Network, class_var: int, num_classes: int, config: WeightLearningConfig) -> TrainableModel:
+    """What the loop trains: a tensorized network's model; for a compiled network the reduced
+    model when ``config.reduce`` and the leaves stay fixed, else the full one."""
+    if isinstance(spn, TensorizedSPN):
+        return TensorizedModel(spn, class_var, num_classes)
     if config.reduce and not config.learn_leaves and config.method != "s":
         red = reduce_network(spn, class_var)
         if red is not None:
@@ -50,7 +44,7 @@ def _as_config(config: Any) -> WeightLearningConfig:
 
 
 def train_weights(
-    spn: CompiledSPN,
+    spn: Network,
     x: Rows,
     class_var: int,
     num_classes: int,
@@ -58,11 +52,13 @@ def train_weights(
     x_val: Optional[Rows] = None,
     writer: Any = None,
     progress: bool = False,
-) -> Tuple[CompiledSPN, History]:
-    """Learn the sum weights of ``spn`` in place with ``config.method``.
+) -> Tuple[Network, History]:
+    """Learn the parameters of ``spn`` in place with ``config.method``.
 
     Args:
-        spn: the compiled network (its parameters are updated in place).
+        spn: a compiled network (its sum weights; with ``learn_leaves`` its leaves too) or a
+            tensorized one (sum weights and class prior; with ``learn_leaves`` the leaves too,
+            see docs/weights.md). Updated in place.
         x: ``(n, num_vars)`` training rows (integer codes) with the label in column
             ``class_var``, or a DataLoader yielding such batches. On the fast path
             (``config.reduce``) a DataLoader is read once to compute block values and the
@@ -92,7 +88,7 @@ def train_weights(
     history = History()
     log_start(writer, spn, cfg.to_dict())
     setup = time.perf_counter()
-    if cfg.method != "s" and cfg.epochs > 0:
+    if cfg.method != "s" and cfg.epochs > 0 and isinstance(spn, CompiledSPN):
         floor_weights(spn, cfg.min_weight, cfg.renormalize)
     model = make_model(spn, class_var, num_classes, cfg)
     train_data = model.prepare(x)
@@ -111,7 +107,7 @@ def train_weights(
         history.stopped = "no_optimization" if cfg.method == "s" else "epochs"
         return spn, history
 
-    learner = make_learner(model, cfg)
+    learner = model.make_learner(cfg)
     gen = torch.Generator().manual_seed(cfg.seed)
     early = cfg.patience > 0 and val_data is not None
     best, best_state, bad, step = rec[f"val_{key}"], snapshot(model.net) if early else None, 0, 0
@@ -125,8 +121,7 @@ def train_weights(
                 rows = int(batch[0].shape[0]) if isinstance(batch, tuple) else int(batch.shape[0])
                 log_step(writer, step, learner.step(batch), rows)
                 step += 1
-            if isinstance(learner, HardEM):
-                learner.end_epoch()
+            learner.end_epoch()
             if device.type == "cuda":
                 torch.cuda.synchronize(device)
             rec = measure(epoch, time.perf_counter() - start)

@@ -1,0 +1,194 @@
+"""Learning every parameter of a :class:`~spn_torch.tensorized.TensorizedSPN`: leaves, sums, prior.
+
+The network is parametrized by logits (each distribution is a softmax), so every gradient
+method is autograd of one batched objective plus an optimizer step on all logits:
+
+* ``d``: mean log P(y | x) (+ ``hybrid`` * mean log P(x, y) / num_vars, a generative term
+  that keeps log P(x) meaningful for out-of-distribution detection);
+* ``g``: mean log P(x, y) / num_vars;
+* ``hd``: the max-product counterpart of ``d``, mean [log M(x, y) - log M(x)] with M the
+  max-product value and M(x) = max_c M(x, c) (gradients flow along the MPE trees only: the
+  derivative of a max is the indicator of its arg-max child, so the gradient of a log-weight
+  is its MPE edge count minus the expected count under the softmax);
+* ``hg``: mean log M(x, y) / num_vars.
+
+``em`` is hard (Viterbi) EM: the E-step counts, over an epoch, how often each leaf category,
+sum edge and class is used by the MPE trees of the training rows with the label observed
+(:meth:`TensorizedSPN.mpe_counts`, one batched top-down pass); the M-step sets every
+distribution to its counts plus ``smoothing``, normalized.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Iterable, Iterator, List, Optional, Tuple
+
+import torch
+from torch import Tensor
+
+from spn_torch.layers.modes import Mode
+from spn_torch.learning.config import WeightLearningConfig
+from spn_torch.learning.evaluate import labels_of
+from spn_torch.learning.protocols import WeightLearner
+from spn_torch.tensorized.network import TensorizedSPN
+
+EVAL_BATCH: int = 500
+Data = Tuple[Tensor, Tensor]  # (levels (n, H, W) int64, labels (n,) int64)
+
+
+class TensorizedModel:
+    """A :class:`TensorizedSPN` and its objectives on ``(levels (n, H, W), labels (n,))`` data sets."""
+
+    def __init__(self, net: TensorizedSPN, class_var: int, num_classes: int) -> None:
+        if class_var != net.class_var or num_classes != net.num_classes:
+            raise ValueError(f"the tensorized SPN has class_var={net.class_var} and {net.num_classes} classes, "
+                             f"got class_var={class_var}, num_classes={num_classes}")
+        self.net = net
+        self.class_var, self.num_classes = class_var, num_classes
+        self.device = next(net.parameters()).device
+
+    def prepare(self, rows: Tensor | Iterable) -> Data:
+        """Pixels ``(n, H, W)`` and checked labels ``(n,)`` of ``(n, num_vars)`` rows (a DataLoader is read once)."""
+        if not isinstance(rows, Tensor):
+            parts = [item[0] if isinstance(item, (tuple, list)) else item for item in rows]
+            rows = torch.cat(parts) if parts else torch.zeros(0, self.net.num_vars, dtype=torch.long)
+        rows = rows.to(self.device)
+        y = labels_of(rows, self.class_var, self.num_classes)
+        pixels = rows[:, : self.net.num_pixels].long()
+        if bool((pixels < 0).any()) or bool((pixels >= self.net.num_values).any()):
+            raise ValueError(f"training pixels must lie in 0..{self.net.num_values - 1} (no missing values)")
+        return pixels.reshape(-1, self.net.height, self.net.width), y
+
+    def batches(self, data: Data, batch_size: int, gen: torch.Generator) -> Iterator[Data]:
+        levels, y = data
+        perm = torch.randperm(levels.shape[0], generator=gen).to(levels.device)
+        for start in range(0, levels.shape[0], batch_size):
+            idx = perm[start : start + batch_size]
+            yield levels.index_select(0, idx), y.index_select(0, idx)
+
+    def joint(self, levels: Tensor, mode: Mode) -> Tensor:
+        """log P(x, y = c) ``(batch, C)`` (``Mode.MAX``: the max-product values)."""
+        return self.net.joint_from_levels(levels, None, mode)
+
+    @torch.no_grad()
+    def evaluate(self, data: Data) -> Dict[str, float]:
+        levels, y = data
+        ll = cll = 0.0
+        correct = 0
+        for start in range(0, levels.shape[0], EVAL_BATCH):
+            yb = y[start : start + EVAL_BATCH]
+            joint = self.joint(levels[start : start + EVAL_BATCH], Mode.SUM)
+            picked = joint.gather(1, yb.unsqueeze(1)).squeeze(1)
+            ll += float(picked.sum())
+            cll += float((picked - torch.logsumexp(joint, dim=1)).sum())
+            correct += int((joint.argmax(dim=1) == yb).sum())
+        n = max(int(levels.shape[0]), 1)
+        return {"ll": ll / n, "cll": cll / n, "acc": correct / n, "n": int(levels.shape[0])}
+
+    def make_learner(self, config: WeightLearningConfig) -> WeightLearner:
+        if config.method == "em":
+            return TensorizedHardEM(self, config)
+        if config.method in ("d", "g", "hd", "hg"):
+            return TensorizedGradientLearner(self, config)
+        raise ValueError(f"method {config.method!r} has no learner (method 's' keeps the parameters)")
+
+    def finish(self) -> None:
+        """Nothing to copy: ``net`` is the caller's network."""
+
+
+def batch_objective(model: TensorizedModel, batch: Data, method: str, hybrid: float) -> Tensor:
+    """The per-row objective ``(batch,)`` that method ``method`` ascends (see the module doc)."""
+    levels, y = batch
+    mode = Mode.MAX if method in ("hd", "hg") else Mode.SUM
+    joint = model.joint(levels, mode)
+    picked = joint.gather(1, y.unsqueeze(1)).squeeze(1)
+    scale = 1.0 / model.net.num_vars
+    if method in ("g", "hg"):
+        return picked * scale
+    total = joint.max(dim=1).values if mode == Mode.MAX else torch.logsumexp(joint, dim=1)
+    obj = picked - total
+    if hybrid > 0:
+        obj = obj + hybrid * scale * picked
+    return obj
+
+
+class TensorizedGradientLearner:
+    """Adam (or plain SGD) on the logits of every parameter, one step per mini-batch.
+
+    ``learn_leaves=False`` keeps the leaf logits fixed; ``l2`` adds ``l2 * sum(logits^2)`` of the
+    sum and prior logits to the loss.
+    """
+
+    def __init__(self, model: TensorizedModel, config: WeightLearningConfig) -> None:
+        self.model, self.cfg = model, config
+        net = model.net
+        self.params: List[torch.nn.Parameter] = [p for name, p in net.named_parameters()
+                                                 if config.learn_leaves or not name.startswith("leaf.")]
+        self._flags = [p.requires_grad for p in self.params]
+        for p in self.params:
+            p.requires_grad_(True)
+        self.decayed = [p for name, p in net.named_parameters() if not name.startswith("leaf.")]
+        if config.optimizer == "adam":
+            self.opt: torch.optim.Optimizer = torch.optim.Adam(self.params, lr=config.lr)
+        else:
+            self.opt = torch.optim.SGD(self.params, lr=config.lr)
+
+    def step(self, batch: Data) -> float:
+        with torch.enable_grad():
+            obj = batch_objective(self.model, batch, self.cfg.method, self.cfg.hybrid)
+            loss = -obj.mean()
+            if self.cfg.l2 > 0:
+                loss = loss + self.cfg.l2 * sum(p.pow(2).sum() for p in self.decayed)
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+        self.opt.step()
+        return float(obj.detach().sum())
+
+    def end_epoch(self) -> None:
+        """Nothing happens between epochs."""
+
+    def close(self) -> None:
+        for p, flag in zip(self.params, self._flags):
+            p.requires_grad_(flag)
+            p.grad = None
+
+
+class TensorizedHardEM:
+    """Hard EM over every parameter: MPE counts per epoch (:meth:`step`), M-step in :meth:`end_epoch`.
+
+    With ``learn_leaves=False`` the leaf tables keep their values.
+    """
+
+    def __init__(self, model: TensorizedModel, config: WeightLearningConfig) -> None:
+        self.model, self.cfg = model, config
+        self.counts: Optional[List[Tensor]] = None
+
+    @torch.no_grad()
+    def step(self, batch: Data) -> Optional[float]:
+        levels, y = batch
+        net = self.model.net
+        rows = torch.cat([levels.reshape(levels.shape[0], -1), y.unsqueeze(1)], 1)
+        c = net.mpe_counts(rows, torch.zeros_like(rows, dtype=torch.bool))
+        self.counts = c if self.counts is None else [a + b for a, b in zip(self.counts, c)]
+        return None
+
+    @torch.no_grad()
+    def end_epoch(self) -> None:
+        """Set every distribution to (counts + smoothing) normalized; resets the counts."""
+        if self.counts is None:
+            return
+        net = self.model.net
+        s = self.cfg.smoothing
+        targets = [net.leaf.logits] + [stage.sum.logits for stage in net.stages] + [net.root.logits]
+        axes = [2] + [-1] * len(net.stages) + [0]
+        for i, (param, c, axis) in enumerate(zip(targets, self.counts, axes)):
+            if i == 0 and not self.cfg.learn_leaves:
+                continue
+            total = c + s
+            fresh = torch.log(total.clamp_min(1e-30)) - torch.log(total.sum(dim=axis, keepdim=True).clamp_min(1e-30))
+            # a distribution no tree reached (possible only with smoothing 0) keeps its values
+            reached = (c.sum(dim=axis, keepdim=True) > 0) | (s > 0)
+            param.copy_(torch.where(reached, fresh.to(param.dtype), param))
+        self.counts = None
+
+    def close(self) -> None:
+        """Nothing to restore."""

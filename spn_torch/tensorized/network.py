@@ -1,0 +1,360 @@
+"""The tensorized (convolutional) SPN: dense pixel leaves, patch products, region sums, class root.
+
+Rows are ``(batch, num_vars)`` with ``num_vars = height * width + 1``: the pixel levels in
+row-major order, then the class (``class_var = height * width``). Negative or NaN entries (or
+a ``missing`` mask) are unobserved and summed out, so every query of :class:`CompiledSPN`
+works the same way: :meth:`forward` (log S), :meth:`log_max`, :meth:`class_log_joint`,
+:meth:`class_log_posterior`, :meth:`mpe`, :meth:`sample`, and the leaf view used by the
+pixel-sensitivity maps (:meth:`leaf_values`, :meth:`propagate`, ``categorical.var``).
+
+Layout inside: leaves ``(batch, H, W, K)``; stage ``i`` multiplies patches of its input grid
+and mixes the products with ``channels[i]`` sums per region; the last stage has one sum per
+class per region, one product over the last grid gives ``log S_c(x)`` ``(batch, C)``, and the
+root adds ``log P(c)`` and the class indicators. MPE and sampling run the upward pass and then
+a top-down pass that follows one child per active sum (exact, batched, no autograd, so it
+also runs under ``torch.inference_mode``).
+"""
+
+
+from typing import List, Optional, Tuple
+
+import torch
+from torch import Tensor, nn
+
+from spn_torch.layers.class_root import ClassRootLayer
+from spn_torch.layers.modes import Mode, choose_last
+from spn_torch.layers.patch_product import PatchProductLayer
+from spn_torch.layers.pixel_leaf import PixelCategoricalLayer
+from spn_torch.layers.region_sum import RegionSumLayer
+from spn_torch.logspace import LOG_ZERO
+
+
+class ConvStage(nn.Module):
+    """One merge stage: a :class:`PatchProductLayer` followed by a :class:`RegionSumLayer`."""
+
+    def __init__(self, product: PatchProductLayer, region_sum: RegionSumLayer) -> None:
+        super().__init__()
+        assert product.out_height == region_sum.height and product.out_width == region_sum.width, "stage grids disagree"
+        assert product.channels == region_sum.in_channels, "stage channels disagree"
+        self.product = product
+        self.sum = region_sum
+
+
+class LeafVariables(nn.Module):
+    """The variable of each leaf in :meth:`TensorizedSPN.leaf_values` order (``var`` ``(num_leaves,)``)."""
+
+    def __init__(self, var: Tensor) -> None:
+        super().__init__()
+        self.num_leaves: int = int(var.numel())
+        self.register_buffer("var", var.long())
+
+
+class TensorizedSPN(nn.Module):
+    """A class-conditional SPN made of dense layers over an image (see the module docstring).
+
+    Args:
+        leaf: the per-pixel leaves ``(H, W, levels, K)``.
+        stages: merge stages bottom up; the last one's sums are one per class.
+        root: the class root.
+        config: JSON-ready description (the structure config), kept in :attr:`config_json`.
+    """
+
+    frozen_params: List[Tensor]
+
+    def __init__(self, leaf: PixelCategoricalLayer, stages: List[ConvStage], root: ClassRootLayer, config: str = "{}") -> None:
+        super().__init__()
+        assert len(stages) >= 1, "a tensorized SPN needs at least one merge stage"
+        assert stages[0].product.height == leaf.height and stages[0].product.width == leaf.width
+        assert stages[0].product.channels == leaf.components, "the first stage must read the K leaf components"
+        for lo, hi in zip(stages[:-1], stages[1:]):
+            assert hi.product.height == lo.sum.height and hi.product.width == lo.sum.width, "stage grids must chain"
+            assert hi.product.channels == lo.sum.out_channels, "stage channels must chain"
+        last = stages[-1].sum
+        assert last.out_channels == root.num_classes, "the last stage needs one sum per class"
+        self.leaf = leaf
+        self.stages = nn.ModuleList(stages)
+        self.stages_top_down = nn.ModuleList(list(reversed(stages)))
+        self.top = PatchProductLayer(last.height, last.width, root.num_classes, last.height, last.width)
+        self.root = root
+        self.height: int = leaf.height
+        self.width: int = leaf.width
+        self.num_pixels: int = leaf.height * leaf.width
+        self.num_values: int = leaf.levels
+        self.components: int = leaf.components
+        self.num_classes: int = root.num_classes
+        self.num_vars: int = self.num_pixels + 1
+        self.class_var: int = self.num_pixels
+        self.num_stages: int = len(stages)
+        self.config_json: str = config
+        pixel_var = torch.arange(self.num_pixels).repeat_interleave(self.components)
+        self.categorical = LeafVariables(torch.cat([pixel_var, torch.full((self.num_classes,), self.class_var)]))
+        self.gaussian = LeafVariables(torch.zeros(0, dtype=torch.long))
+        self.log_zero: float = LOG_ZERO
+        self.frozen: bool = False
+        self.frozen_params: List[Tensor] = []
+
+    # ------------------------------------------------------------------ parameters
+    def log_params(self) -> List[Tensor]:
+        """Normalized log-parameters: ``[leaf (H, W, levels, K), stage sums..., log prior (C,)]``.
+
+        After :meth:`freeze` the stored copies are returned (no normalization per call).
+        """
+        if self.frozen:
+            return self.frozen_params
+        out = [self.leaf.log_probs()]
+        for stage in self.stages:
+            out.append(stage.sum.log_weights())
+        out.append(self.root.log_prior())
+        return out
+
+    @torch.jit.unused
+    def freeze(self) -> "TensorizedSPN":
+        """Store the normalized parameters once, for inference (call :meth:`unfreeze` to train again)."""
+        self.frozen = False
+        with torch.no_grad():
+            self.frozen_params = [p.detach().clone() for p in self.log_params()]
+        self.frozen = True
+        return self
+
+    @torch.jit.unused
+    def unfreeze(self) -> "TensorizedSPN":
+        self.frozen = False
+        self.frozen_params = []
+        return self
+
+    # ------------------------------------------------------------------ rows
+    def default_missing(self, x: Tensor) -> Tensor:
+        """Missing-value mask implied by ``x``: negative values and NaN are unobserved."""
+        if x.is_floating_point():
+            return (x < 0) | torch.isnan(x)
+        return x < 0
+
+    def split_rows(self, x: Tensor, missing: Optional[Tensor]) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``(levels (B, H, W) int64, pixel_missing (B, H, W), labels (B,) int64, label_missing (B,))``.
+
+        Raises (``torch._assert``) on a wrong row width or a value outside the levels/classes.
+        """
+        torch._assert(x.dim() == 2 and x.shape[1] == self.num_vars, "tensorized SPN input must be (batch, H * W + 1)")
+        if missing is None:
+            missing = self.default_missing(x)
+        xl = torch.where(missing, torch.zeros_like(x), x).long()
+        batch = x.shape[0]
+        levels = xl[:, : self.num_pixels]
+        torch._assert(bool((levels < self.num_values).all()) and bool((levels >= 0).all()),
+                      "a pixel value is outside 0 .. num_values - 1")
+        labels = xl[:, self.class_var]
+        torch._assert(bool((labels < self.num_classes).all()) and bool((labels >= 0).all()),
+                      "a class value is outside 0 .. num_classes - 1")
+        shape = (batch, self.height, self.width)
+        return levels.reshape(shape), missing[:, : self.num_pixels].reshape(shape), labels, missing[:, self.class_var]
+
+    def class_leaves(self, labels: Tensor, label_missing: Tensor, dtype: torch.dtype) -> Tensor:
+        """Indicator leaves ``(batch, C)``: 0 for the observed class (every class when missing), log 0 else."""
+        hit = (torch.arange(self.num_classes, device=labels.device).unsqueeze(0) == labels.unsqueeze(1)) | label_missing.unsqueeze(1)
+        zero = torch.zeros(1, dtype=dtype, device=labels.device)
+        return torch.where(hit, zero, torch.full_like(zero, self.log_zero))
+
+    # ------------------------------------------------------------------ upward pass
+    def class_values(self, levels: Tensor, missing: Optional[Tensor], mode: Mode,
+                     params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
+        """``log S_c(x)`` ``(batch, C)`` from pixels ``(batch, H, W)``, and each stage's sum input
+        (its products ``(batch, h, w, channels)``) plus the top product's input. The leaves and
+        the first product run fused (:meth:`PixelCategoricalLayer.patch_values`)."""
+        first = self.leaf.patch_values(levels, missing, mode, params[0], self.stages[0].product)
+        return self._above(first, mode, params)
+
+    def class_values_from_leaves(self, leaves: Tensor, mode: Mode, params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
+        """:meth:`class_values` from leaf log-values ``(batch, H, W, K)`` (any values, e.g. perturbed ones)."""
+        return self._above(self.stages[0].product(leaves), mode, params)
+
+    def _above(self, first: Tensor, mode: Mode, params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
+        inputs: List[Tensor] = []
+        x = first
+        for i, stage in enumerate(self.stages):
+            p = x if i == 0 else stage.product(x)
+            inputs.append(p)
+            x = stage.sum(p, mode, params[i + 1])
+        inputs.append(x)
+        return self.top(x).reshape(x.shape[0], self.num_classes), inputs
+
+    def joint_from_levels(self, levels: Tensor, missing: Optional[Tensor], mode: Mode) -> Tensor:
+        """log P(x, y = c) ``(batch, C)`` from pixel levels ``(batch, H, W)`` (``missing`` summed out,
+        or maxed out in ``Mode.MAX`` mode; None: all observed): the training entry point, without
+        building rows."""
+        params = self.log_params()
+        cv, _ = self.class_values(levels, missing, mode, params)
+        return cv + params[-1]
+
+    def _root(self, x: Tensor, missing: Optional[Tensor], mode: Mode) -> Tensor:
+        levels, pmiss, labels, lmiss = self.split_rows(x, missing)
+        params = self.log_params()
+        cv, _ = self.class_values(levels, pmiss, mode, params)
+        return self.root(cv, self.class_leaves(labels, lmiss, cv.dtype), mode, params[-1])
+
+    # ------------------------------------------------------------------ queries
+    def forward(self, x: Tensor, missing: Optional[Tensor] = None) -> Tensor:
+        """log S(x), ``(batch, num_vars) -> (batch,)``; missing variables are summed out."""
+        return self._root(x, missing, Mode.SUM)
+
+    @torch.jit.export
+    def log_max(self, x: Tensor, missing: Optional[Tensor] = None) -> Tensor:
+        """log of the max-product value ``(batch,)``: the MPE probability of the missing variables."""
+        return self._root(x, missing, Mode.MAX)
+
+    @torch.jit.export
+    def class_log_joint(self, x: Tensor, class_var: int, num_classes: int, missing: Optional[Tensor] = None) -> Tensor:
+        """log S(x, Y = y) for every class, ``(batch, num_vars) -> (batch, num_classes)`` (class column ignored)."""
+        torch._assert(class_var == self.class_var and num_classes == self.num_classes,
+                      "class_var/num_classes do not match the network")
+        levels, pmiss, _, _ = self.split_rows(self._without_class(x), self._without_class_mask(x, missing))
+        return self.joint_from_levels(levels, pmiss, Mode.SUM)
+
+    @torch.jit.export
+    def class_log_posterior(self, x: Tensor, class_var: int, num_classes: int, missing: Optional[Tensor] = None) -> Tensor:
+        """log P(Y = y | x) ``(batch, num_classes)``."""
+        return torch.log_softmax(self.class_log_joint(x, class_var, num_classes, missing), dim=1)
+
+    def _without_class(self, x: Tensor) -> Tensor:
+        out = x.clone()
+        out[:, self.class_var] = 0
+        return out
+
+    def _without_class_mask(self, x: Tensor, missing: Optional[Tensor]) -> Tensor:
+        m = self.default_missing(x) if missing is None else missing.clone()
+        m[:, self.class_var] = True
+        return m
+
+    # ------------------------------------------------------------------ top-down
+    @torch.jit.export
+    def backtrack(self, x: Tensor, missing: Optional[Tensor], mode: Mode) -> Tuple[Tensor, Tensor, List[Tensor], Tensor]:
+        """Induced trees of a batch: ``Mode.MAX`` follows the best child (MPE), ``Mode.SAMPLE`` draws one.
+
+        Returns:
+            ``classes`` ``(batch,)`` the root's child; ``components`` ``(batch, H, W)`` the active
+            leaf of every pixel; per stage (bottom up) two tensors ``(batch, h, w)``: the active
+            sum of each region and the product it follows (flattened list ``[sum0, child0, sum1,
+            ...]``); and the upward root value ``(batch,)``.
+        """
+        if missing is None:
+            missing = self.default_missing(x)
+        levels, pmiss, labels, lmiss = self.split_rows(x, missing)
+        up = Mode.MAX if mode == Mode.MAX else Mode.SUM
+        params = self.log_params()
+        cv, inputs = self.class_values(levels, pmiss, up, params)
+        cl = self.class_leaves(labels, lmiss, cv.dtype)
+        root = self.root(cv, cl, up, params[-1])
+        classes = self.root.backtrack(cv, cl, mode, params[-1])
+        batch = x.shape[0]
+        chosen = self.top.backtrack(classes.view(batch, 1, 1))
+        picks: List[Tensor] = []
+        j = self.num_stages - 1
+        for stage in self.stages_top_down:
+            child = stage.sum.backtrack(inputs[j], chosen, mode, params[j + 1])
+            picks.insert(0, child)
+            picks.insert(0, chosen)
+            chosen = stage.product.backtrack(child)
+            j -= 1
+        return classes, chosen, picks, root
+
+    def _fill(self, x: Tensor, missing: Tensor, classes: Tensor, components: Tensor, mode: Mode) -> Tensor:
+        """Rows ``(batch, num_vars)`` float: observed entries kept, missing ones from the active leaves."""
+        lp = self.log_params()[0]  # (H, W, L, K)
+        batch = x.shape[0]
+        idx = components.view(batch, self.height, self.width, 1, 1).expand(-1, -1, -1, self.num_values, 1)
+        chosen = lp.unsqueeze(0).expand(batch, -1, -1, -1, -1).gather(4, idx).squeeze(4)  # (B, H, W, L)
+        values = choose_last(chosen, mode).reshape(batch, self.num_pixels)
+        filled = torch.cat([values, classes.unsqueeze(1)], 1).to(lp.dtype)
+        xf = torch.where(missing, torch.zeros_like(x), x).to(lp.dtype)
+        return torch.where(missing, filled, xf)
+
+    @torch.jit.export
+    def mpe(self, x: Tensor, missing: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
+        """Most probable completion: ``(rows (batch, num_vars) float, log max-product value (batch,))``."""
+        if missing is None:
+            missing = self.default_missing(x)
+        classes, comps, _, root = self.backtrack(x, missing, Mode.MAX)
+        return self._fill(x, missing, classes, comps, Mode.MAX), root
+
+    @torch.jit.export
+    def sample(self, x: Tensor, missing: Optional[Tensor] = None) -> Tensor:
+        """Exact draws of the missing variables from P(missing | observed): ``(batch, num_vars)`` float.
+
+        Every sum picks a child with probability ``w_j S_j(evidence)`` (sum-product values
+        from below) and every active leaf of a missing pixel draws its level.
+        """
+        if missing is None:
+            missing = self.default_missing(x)
+        classes, comps, _, _ = self.backtrack(x, missing, Mode.SAMPLE)
+        return self._fill(x, missing, classes, comps, Mode.SAMPLE)
+
+    @torch.jit.export
+    def mpe_counts(self, x: Tensor, missing: Optional[Tensor] = None, weight: Optional[Tensor] = None) -> List[Tensor]:
+        """Hard-EM statistics of the MPE trees of a batch, in :meth:`log_params` order.
+
+        Leaf counts ``(H, W, levels, K)`` (observed pixels only), edge counts of every stage
+        (the shape of its weights), class counts ``(C,)``; ``weight`` ``(batch,)`` weighs the rows
+        (default 1).
+        """
+        if missing is None:
+            missing = self.default_missing(x)
+        classes, comps, picks, root = self.backtrack(x, missing, Mode.MAX)
+        levels, pmiss, _, _ = self.split_rows(x, missing)
+        batch = x.shape[0]
+        w = torch.ones(batch, dtype=root.dtype, device=x.device) if weight is None else weight.to(root.dtype)
+        pos = torch.arange(self.num_pixels, device=x.device).view(1, self.height, self.width)
+        cell = (pos * self.num_values + levels) * self.components + comps
+        leaf_w = torch.where(pmiss, torch.zeros_like(levels, dtype=w.dtype), w.view(batch, 1, 1).expand(-1, self.height, self.width))
+        size = self.num_pixels * self.num_values * self.components
+        leaf = torch.zeros(size, dtype=w.dtype, device=x.device).index_add_(0, cell.reshape(-1), leaf_w.reshape(-1))
+        out = [leaf.view(self.height, self.width, self.num_values, self.components)]
+        i = 0
+        for stage in self.stages:
+            out.append(stage.sum.edge_counts(picks[2 * i], picks[2 * i + 1], w))
+            i += 1
+        out.append(torch.zeros(self.num_classes, dtype=w.dtype, device=x.device).index_add_(0, classes, w))
+        return out
+
+    # ------------------------------------------------------------------ leaf view
+    @torch.jit.export
+    def leaf_values(self, x: Tensor, missing: Tensor, use_max: bool) -> Tensor:
+        """``(batch, H * W * K + C)`` log-values of all leaves: pixel leaves (pixel-major), then the
+        class indicators; ``categorical.var`` names each one's variable."""
+        levels, pmiss, labels, lmiss = self.split_rows(x, missing)
+        mode = Mode.MAX if use_max else Mode.SUM
+        leaves = self.leaf(levels, pmiss, mode, self.log_params()[0])
+        return torch.cat([leaves.reshape(x.shape[0], -1), self.class_leaves(labels, lmiss, leaves.dtype)], 1)
+
+    @torch.jit.export
+    def propagate(self, leaves: Tensor, use_max: bool) -> Tensor:
+        """The root ``(batch, 1)`` (last column, as in :class:`CompiledSPN`) from :meth:`leaf_values`."""
+        mode = Mode.MAX if use_max else Mode.SUM
+        params = self.log_params()
+        batch = leaves.shape[0]
+        n = self.num_pixels * self.components
+        pix = leaves[:, :n].reshape(batch, self.height, self.width, self.components)
+        cv, _ = self.class_values_from_leaves(pix, mode, params)
+        return self.root(cv, leaves[:, n:], mode, params[-1]).unsqueeze(1)
+
+    # ------------------------------------------------------------------ sizes
+    @torch.jit.unused
+    def size_stats(self) -> dict:
+        """Nodes, edges, sum weights and leaf-table entries of the network."""
+        leaf_entries = self.num_pixels * self.num_values * self.components
+        sums = prods = edges = weights = 0
+        for stage in self.stages:
+            p, s = stage.product, stage.sum
+            real = p.height * p.width  # real child regions
+            prods += p.out_height * p.out_width * p.channels
+            edges += real * p.channels
+            regions = s.height * s.width
+            sums += regions * s.out_channels
+            edges += regions * s.out_channels * s.in_channels
+            weights += int(s.logits.numel())
+        top_regions = self.top.height * self.top.width
+        prods += self.num_classes
+        edges += top_regions * self.num_classes + 2 * self.num_classes
+        return {
+            "sum_nodes": sums + 1, "product_nodes": prods, "leaves": self.num_pixels * self.components + self.num_classes,
+            "edges": edges, "sum_weights": weights + self.num_classes, "leaf_entries": leaf_entries,
+            "parameters": weights + self.num_classes + leaf_entries, "stages": self.num_stages,
+        }
