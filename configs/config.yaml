@@ -2,10 +2,11 @@
 defaults:
   - _self_
   - data: synthetic
-  - preprocess: q4
-  - structure: learnspn
-  - weights: hd
+  - preprocess: binarize
+  - structure: convspn
+  - weights: d
   - model: spn
+  - augment: default
   - experiment: null
   - override hydra/launcher: joblib
 
@@ -15,7 +16,7 @@ tensorboard: true       # write TensorBoard logs into the run folder
 latency_repeats: 200    # single-frame calls timed for ms_per_frame (one thread)
 threads: 0              # torch threads for training (0 = torch's default)
 fail_fast: null         # null: raise in single runs, record and continue in sweeps
-ood_quantile: 0.01      # share of training frames below the out-of-distribution threshold
+ood_quantile: 0.01      # share of validation frames below the out-of-distribution threshold
 
 hydra:
   run:

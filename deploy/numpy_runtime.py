@@ -8,7 +8,9 @@ logsumexp over ``log_weights + gathered children`` (padding slots carry a huge n
 weight). Everything is evaluated in float64.
 
 The class posterior evaluates the network on ``num_classes`` copies of each pixel row with
-the class variable (column ``class_var``) set to 0, 1, 2 and normalizes (softmax).
+the class variable (column ``class_var``) set to 0, 1, 2 and normalizes (softmax), divided by
+the policy's calibration ``temperature`` first. A tensorized network (schema
+``spn_torch.tensorized/1``) is evaluated by ``deploy/numpy_tensorized.py``, all classes in one pass.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from deploy.numpy_preprocess import num_levels, parse_method, preprocess
+from deploy.numpy_tensorized import TENSORIZED_SCHEMA, NumpyTensorizedSPN
 from deploy.spec import PolicyFormatError, check_metadata
 
 ARRAYS_SCHEMA = "spn_torch.arrays/1"
@@ -143,7 +146,13 @@ class NumpyPolicy:
             raise PolicyFormatError(
                 f"{source}: num_classes is {self.num_classes}, metadata lists {len(self.metadata['actions'])} actions"
             )
-        self.spn = NumpySPN(arrays, source)
+        self.temperature = float(arrays["temperature"]) if "temperature" in arrays else 1.0
+        if not (np.isfinite(self.temperature) and self.temperature > 0):
+            raise PolicyFormatError(f"{source}: temperature must be a finite number > 0, got {self.temperature}")
+        if str(_key(arrays, "spn_schema", source)) == TENSORIZED_SCHEMA:
+            self.spn = NumpyTensorizedSPN(arrays, source)
+        else:
+            self.spn = NumpySPN(arrays, source)
         if not 0 <= self.class_var < self.spn.num_vars or self.spn.num_vars != 3601:
             raise PolicyFormatError(
                 f"{source}: expected 3600 pixel variables + class variable, got num_vars={self.spn.num_vars}, "
@@ -159,14 +168,18 @@ class NumpyPolicy:
         """Class posterior ``(batch, num_classes)`` and log P(frame) ``(batch,)`` (class summed out)."""
         pixels = preprocess(frames, self.method, self.legacy_gray)
         batch, c = pixels.shape[0], self.num_classes
-        rows = np.insert(pixels, self.class_var, 0, axis=1)
-        rows = np.repeat(rows, c, axis=0)
-        rows[:, self.class_var] = np.tile(np.arange(c), batch)
-        joint = self.spn.log_value(rows).reshape(batch, c)
+        if isinstance(self.spn, NumpyTensorizedSPN):
+            joint = self.spn.class_log_joint(pixels)
+        else:
+            rows = np.insert(pixels, self.class_var, 0, axis=1)
+            rows = np.repeat(rows, c, axis=0)
+            rows[:, self.class_var] = np.tile(np.arange(c), batch)
+            joint = self.spn.log_value(rows).reshape(batch, c)
         top = joint.max(axis=1, keepdims=True)
-        p = np.exp(joint - top)
-        total = p.sum(axis=1, keepdims=True)
-        return p / total, (top + np.log(total))[:, 0]
+        evidence = (top + np.log(np.exp(joint - top).sum(axis=1, keepdims=True)))[:, 0]
+        scaled = (joint - top) / self.temperature  # calibration temperature (1: the SPN's posterior)
+        p = np.exp(scaled)
+        return p / p.sum(axis=1, keepdims=True), evidence
 
 
 def load_npz(path: str | Path) -> NumpyPolicy:

@@ -29,8 +29,13 @@ def compose_cfg(overrides: list[str]) -> dict:
 
 
 TINY = [
-    "data.n_train=150", "data.n_test=60", "data.tracks=3", "preprocess=binarize",
-    "structure.min_instances=60", "weights.epochs=2", "progress=false", "latency_repeats=5",
+    "data.n_train=150", "data.n_test=60", "data.tracks=3", "preprocess=binarize", "structure=learnspn",
+    "weights=hd", "structure.min_instances=60", "weights.epochs=2", "progress=false", "latency_repeats=5",
+    "augment=none",
+]
+TINY_CONV = [
+    "data.n_train=120", "data.n_test=40", "data.tracks=3", "structure.components=2", "structure.channels=[2,2,2,3]",
+    "weights.epochs=2", "augment.copies=1", "progress=false", "latency_repeats=5", "tensorboard=false",
 ]
 
 
@@ -48,7 +53,7 @@ TINY = [
 def test_config_groups_compose(overrides: list[str]) -> None:
     cfg = compose_cfg(overrides)
     assert {"data", "preprocess", "structure", "weights", "model"} <= set(cfg)
-    assert cfg["preprocess"]["method"] in {"q4", "q7_eq", "none", "eq"}
+    assert cfg["preprocess"]["method"] in {"binarize", "q7_eq", "none", "eq"}
 
 
 def test_every_preprocessing_has_a_config() -> None:
@@ -84,7 +89,9 @@ def test_tiny_run_writes_metrics_and_policy(tiny_run) -> None:
         assert key in saved, key
     assert np.array(saved["confusion_matrix"]).sum() == 60
     assert 0.0 <= saved["accuracy"] <= 1.0 and saved["ms_per_frame"] > 0
-    assert saved["data"]["n_train"] == 150
+    assert saved["data"]["n_train"] + saved["data"]["n_valid"] == 150 and saved["data"]["n_valid"] == 30
+    assert saved["validation_accuracy"] is not None and saved["weight_history"]["val_acc"][0] == saved["weight_history"]["val_acc"][0]
+    assert saved["calibration"]["fitted_on"] == "validation" and saved["calibration"]["temperature"] > 0
     assert (run_dir / "policy.pt").is_file() and (run_dir / "policy.npz").is_file()
     assert (run_dir / "structure.json").is_file()
     assert any((run_dir / "tensorboard").iterdir())
@@ -136,7 +143,7 @@ def test_npy_source_and_bad_input_names_the_file(tmp_path) -> None:
     cfg = compose_cfg(rest + ["data=npy", f"data.dir={tmp_path}", "data.n_train=60", "data.n_test=30",
                               "weights=s", "tensorboard=false"])
     metrics = run(cfg, tmp_path / "run")
-    assert metrics["data"]["train_label_counts"] == [20, 20, 20]
+    assert [a + b for a, b in zip(metrics["data"]["train_label_counts"], metrics["data"]["valid_label_counts"])] == [20, 20, 20]
     (tmp_path / "test_labels.npy").unlink()
     with pytest.raises(Exception, match="test_labels.npy"):
         run(cfg, tmp_path / "run2")
@@ -168,3 +175,32 @@ def test_policy_carries_ood_threshold_and_one_pass_evidence(tiny_run) -> None:
         probs, log_px = policy.probs_and_evidence(x)
         torch.testing.assert_close(probs, policy(x), atol=1e-6, rtol=0)
         torch.testing.assert_close(log_px, policy.log_evidence(x), atol=1e-2, rtol=1e-6)
+
+
+def test_tiny_convspn_run_trains_calibrates_and_exports(tmp_path) -> None:
+    cfg = compose_cfg(TINY_CONV)
+    assert cfg["structure"]["name"] == "convspn" and cfg["weights"]["optimizer"] == "adam"  # the structure's defaults
+    metrics = run(cfg, tmp_path)
+    assert metrics["status"] == "ok" and metrics["structure"]["stages"] == 5
+    assert metrics["augment"]["n_train_augmented"] == 2 * metrics["data"]["n_train"]
+    assert metrics["sum_nodes"] > 0 and metrics["parameters"] > metrics["sum_weights"]
+    meta = json.loads(torch.jit.load(str(tmp_path / "policy.pt")).metadata)
+    assert meta["structure"] == "convspn" and meta["temperature"] == metrics["calibration"]["temperature"]
+    from deploy.numpy_runtime import load_npz
+    from spn_torch.tensorized.export import load_tensorized
+
+    frames, _ = make_dataset(4, seed=3, n_tracks=1)
+    np.testing.assert_allclose(load_npz(tmp_path / "policy.npz").predict(frames),
+                               predict(torch.jit.load(str(tmp_path / "policy.pt")), frames), atol=1e-3)
+    trained = load_tensorized(tmp_path / "structure.json")
+    assert trained.size_stats()["edges"] == metrics["edges"]
+
+
+def test_bad_convspn_options_fail_before_any_data(tmp_path) -> None:
+    cfg = compose_cfg(TINY_CONV + ["structure.patches=[[2,2],[2,2],[2,2],[2,2],[2,2],[2,2],[2,2],[2,2]]",
+                                   "structure.channels=4", "data.n_train=999999"])
+    with pytest.raises(ConfigError, match="cannot take 8 merge stages"):
+        run(cfg, tmp_path)
+    cfg = compose_cfg(TINY_CONV + ["structure.components=0"])
+    with pytest.raises(ConfigError, match="'components'"):
+        run(cfg, tmp_path)

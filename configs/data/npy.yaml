@@ -4,5 +4,6 @@ source: npy
 dir: ???            # e.g. data.dir=/data/self_driving_data
 n_train: 500        # balanced draw from train (null: all)
 n_test: 500         # balanced draw from test (null: all)
-n_valid: 0          # balanced draw from valid for early stopping (0: none)
+n_valid: 0          # balanced draw from valid (0: none; else set validation_fraction: 0)
+validation_fraction: 0.2   # stratified share of the training frames held out for validation
 seed: ${seed}

@@ -3,5 +3,6 @@ source: recording
 dir: ???
 test_fraction: 0.3
 n_valid: 0
+validation_fraction: 0.2   # stratified share of the training frames held out for validation
 on_missing: skip
 seed: ${seed}

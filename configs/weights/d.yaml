@@ -1,7 +1,13 @@
 # discriminative soft gradient descent (the paper's "d")
+# Each field defaults to the structure's recommendation structure.weights.d.<field> when the
+# structure config has one (configs/structure/convspn.yaml), else to the value after the comma.
 method: d
-lr: 0.002
-epochs: 10
-batch_size: 100
-l2: 0.0
+optimizer: ${oc.select:structure.weights.d.optimizer,sgd}
+lr: ${oc.select:structure.weights.d.lr,0.002}
+epochs: ${oc.select:structure.weights.d.epochs,10}
+batch_size: ${oc.select:structure.weights.d.batch_size,100}
+l2: ${oc.select:structure.weights.d.l2,0.0}
+patience: ${oc.select:structure.weights.d.patience,0}
+learn_leaves: ${oc.select:structure.weights.d.learn_leaves,false}
 renormalize: true
+hybrid: ${oc.select:structure.weights.d.hybrid,0.0}   # weight of log P(x, y) / num_vars added to the CLL (tensorized networks)

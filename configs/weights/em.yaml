@@ -1,5 +1,8 @@
-# hard EM: w proportional to MPE counts + smoothing
+# hard EM: every distribution proportional to its MPE counts + smoothing, once per epoch
+# (fields default to structure.weights.em.<field> when the structure recommends one)
 method: em
-epochs: 5
-batch_size: 500
-smoothing: 1.0
+epochs: ${oc.select:structure.weights.em.epochs,5}
+batch_size: ${oc.select:structure.weights.em.batch_size,500}
+smoothing: ${oc.select:structure.weights.em.smoothing,1.0}
+patience: ${oc.select:structure.weights.em.patience,0}
+learn_leaves: ${oc.select:structure.weights.em.learn_leaves,false}

@@ -1,7 +1,12 @@
 # discriminative hard gradient descent (MPE counts, label observed minus unobserved)
+# Each field defaults to the structure's recommendation structure.weights.hd.<field> when the
+# structure config has one (configs/structure/convspn.yaml), else to the value after the comma.
 method: hd
-lr: 0.01
-epochs: 10
-batch_size: 100
-l2: 0.0
+optimizer: ${oc.select:structure.weights.hd.optimizer,sgd}
+lr: ${oc.select:structure.weights.hd.lr,0.01}
+epochs: ${oc.select:structure.weights.hd.epochs,10}
+batch_size: ${oc.select:structure.weights.hd.batch_size,100}
+l2: ${oc.select:structure.weights.hd.l2,0.0}
+patience: ${oc.select:structure.weights.hd.patience,0}
+learn_leaves: ${oc.select:structure.weights.hd.learn_leaves,false}
 renormalize: true

@@ -1,7 +1,12 @@
 # generative hard gradient descent (MPE counts)
+# Each field defaults to the structure's recommendation structure.weights.hg.<field> when the
+# structure config has one (configs/structure/convspn.yaml), else to the value after the comma.
 method: hg
-lr: 0.01
-epochs: 10
-batch_size: 100
-l2: 0.0
+optimizer: ${oc.select:structure.weights.hg.optimizer,sgd}
+lr: ${oc.select:structure.weights.hg.lr,0.01}
+epochs: ${oc.select:structure.weights.hg.epochs,10}
+batch_size: ${oc.select:structure.weights.hg.batch_size,100}
+l2: ${oc.select:structure.weights.hg.l2,0.0}
+patience: ${oc.select:structure.weights.hg.patience,0}
+learn_leaves: ${oc.select:structure.weights.hg.learn_leaves,false}
 renormalize: true

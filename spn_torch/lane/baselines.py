@@ -51,24 +51,46 @@ NETS = {"dfn": DFN, "cnn": CNN}
 
 @dataclass(frozen=True)
 class NetTrainConfig:
-    """Options of :func:`train_net`."""
+    """Options of :func:`train_net`; ``patience`` > 0 stops after that many epochs without a lower
+    validation loss and restores the best epoch's weights (needs validation data)."""
 
     epochs: int = 30
     batch_size: int = 64
     lr: float = 1e-3
     weight_decay: float = 0.0
     seed: int = 0
+    patience: int = 0
 
     def __post_init__(self) -> None:
-        if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0 or self.weight_decay < 0:
+        if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0 or self.weight_decay < 0 or self.patience < 0:
             raise ValueError(f"invalid network training options: {self}")
 
 
-def train_net(net: nn.Module, x: Tensor, y: Tensor, config: NetTrainConfig, progress: bool = False) -> dict:
-    """Fit ``net`` on inputs ``x`` ``(n, 1, 45, 80)`` and labels ``y`` ``(n,)``; returns a history dict."""
+@torch.no_grad()
+def _val_loss(net: nn.Module, x: Tensor, y: Tensor, batch: int = 500) -> tuple[float, float]:
+    net.eval()
+    loss, correct = 0.0, 0
+    for i in range(0, len(x), batch):
+        logits = net(x[i : i + batch])
+        loss += float(nn.functional.cross_entropy(logits, y[i : i + batch], reduction="sum"))
+        correct += int((logits.argmax(1) == y[i : i + batch]).sum())
+    net.train()
+    return loss / max(len(x), 1), correct / max(len(x), 1)
+
+
+def train_net(net: nn.Module, x: Tensor, y: Tensor, config: NetTrainConfig, progress: bool = False,
+              x_val: Tensor | None = None, y_val: Tensor | None = None) -> dict:
+    """Fit ``net`` on inputs ``x`` ``(n, 1, 45, 80)`` and labels ``y`` ``(n,)``; returns a history dict.
+
+    With validation inputs/labels the history also holds ``val_loss`` / ``val_acc`` per epoch,
+    and ``patience`` enables early stopping on the validation loss.
+    """
     gen = torch.Generator().manual_seed(config.seed)
     opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    history: dict = {"epoch": [], "loss": [], "train_acc": [], "seconds": []}
+    history: dict = {"epoch": [], "loss": [], "train_acc": [], "val_loss": [], "val_acc": [], "seconds": [],
+                     "best_epoch": None, "stopped": "epochs"}
+    has_val = x_val is not None and y_val is not None and len(x_val) > 0
+    best, best_state, bad = float("inf"), None, 0
     start = time.perf_counter()
     bar = tqdm(range(config.epochs), desc="net", disable=not progress)
     for epoch in bar:
@@ -88,6 +110,22 @@ def train_net(net: nn.Module, x: Tensor, y: Tensor, config: NetTrainConfig, prog
         history["loss"].append(total / len(x))
         history["train_acc"].append(correct / len(x))
         history["seconds"].append(time.perf_counter() - start)
-        bar.set_postfix(loss=f"{total / len(x):.3f}", acc=f"{correct / len(x):.3f}")
+        post = {"loss": f"{total / len(x):.3f}", "acc": f"{correct / len(x):.3f}"}
+        if has_val:
+            vl, va = _val_loss(net, x_val, y_val)
+            history["val_loss"].append(vl)
+            history["val_acc"].append(va)
+            post["val_acc"] = f"{va:.3f}"
+            if vl < best:
+                best, bad, history["best_epoch"] = vl, 0, epoch
+                best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+            elif config.patience > 0:
+                bad += 1
+                if bad >= config.patience:
+                    history["stopped"] = "early_stopping"
+                    break
+        bar.set_postfix(post)
+    if best_state is not None and config.patience > 0:
+        net.load_state_dict(best_state)
     net.eval()
     return history

@@ -45,6 +45,7 @@ class LaneData:
             "n_test": int(len(self.test_labels)),
             "n_valid": int(len(self.valid_labels)),
             "train_label_counts": counts(self.train_labels),
+            "valid_label_counts": counts(self.valid_labels),
             "test_label_counts": counts(self.test_labels),
             "skipped_count": len(self.skipped),
             "skipped": self.skipped[:100],

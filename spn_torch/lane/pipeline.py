@@ -1,13 +1,15 @@
-"""The main job: data -> preprocessing -> structure -> weights -> policy -> metrics.
+"""The main job: data -> validation split -> augmentation -> preprocessing -> structure ->
+weights -> calibration -> policy -> metrics.
 
 :func:`run` takes a plain nested dict (the resolved Hydra config, see ``configs/``) and a run
-folder, trains a policy and writes ``policy.pt`` (+ ``policy.npz`` for SPNs), ``metrics.json``
-and TensorBoard logs there. It does not import Hydra, so it can also be called from code.
+folder, trains a policy and writes ``policy.pt`` (+ ``policy.npz`` for SPNs), ``metrics.json``,
+``structure.json`` (SPNs: the trained network) and TensorBoard logs there. Every config group
+is validated before any data is loaded. It does not import Hydra, so it can also be called
+from code.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -16,38 +18,18 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from spn_torch.compile import compile_graph
-from spn_torch.logspace import LOG_ZERO
-from spn_torch.lane.baselines import NETS, NetTrainConfig, train_net
-from spn_torch.lane.datasets import LaneData, load_lane_data
+from spn_torch.lane.augment import augment_config, augment_frames
+from spn_torch.lane.baselines import NETS
+from spn_torch.lane.datasets import load_lane_data
 from spn_torch.lane.ood import calibrate_ood
-from spn_torch.lane.policy import NetPolicy, SPNPolicy, export_policy, policy_metadata, update_metadata
+from spn_torch.lane.policy import export_policy, update_metadata
 from spn_torch.lane.preprocess import Preprocess
+from spn_torch.lane.splits import with_validation
+from spn_torch.lane.temperature import calibration_metrics, fit_temperature
+from spn_torch.lane.training import (CLASS_VAR, NUM_CLASSES, ConfigError, dataclass_from, net_config,
+                                     spn_test_scores, structure_config, train_baseline, train_spn, weights_config)
 
-CLASS_VAR = 45 * 80
-NUM_CLASSES = 3
-
-
-class ConfigError(ValueError):
-    """A configuration field is missing or invalid; the message names it."""
-
-
-def dataclass_from(cls: type, fields: Mapping[str, Any], group: str, ignore: tuple[str, ...] = ("name",)):
-    """Build the frozen config dataclass ``cls`` from a config group, naming unknown fields."""
-    known = {f.name for f in dataclasses.fields(cls)}
-    given = {k: v for k, v in fields.items() if k not in ignore}
-    unknown = sorted(set(given) - known)
-    if unknown:
-        raise ConfigError(f"{group}: unknown field(s) {unknown}; {cls.__name__} accepts {sorted(known)}")
-    try:
-        return cls(**given)
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"{group}: {err}") from None
-
-
-def _rows(levels: torch.Tensor, labels: np.ndarray) -> torch.Tensor:
-    """``(n, 3601)`` int64: the pixel levels with the label as the last column."""
-    return torch.cat([levels, torch.as_tensor(labels, dtype=torch.long).view(-1, 1)], 1)
+__all__ = ["ConfigError", "dataclass_from", "run", "predict", "preprocess_frames", "write_metrics"]
 
 
 def preprocess_frames(pre: Preprocess, frames: np.ndarray, batch: int = 2048) -> torch.Tensor:
@@ -100,81 +82,6 @@ def _writer(run_dir: Path, enabled: bool):
     return SummaryWriter(str(run_dir / "tensorboard"))
 
 
-def train_spn(cfg: Mapping[str, Any], data: LaneData, levels: dict[str, torch.Tensor], pre: Preprocess, writer, metrics: dict):
-    """Structure + weights for an SPN policy; fills ``metrics`` and returns the policy."""
-    from spn_torch.learning import WeightLearningConfig, evaluate, train_weights
-
-    seed = int(cfg.get("seed", 0))
-    progress = bool(cfg.get("progress", False))
-    scfg = dict(cfg["structure"])
-    name = scfg.get("name", "learnspn")
-    train_x = _rows(levels["train"], data.train_labels)
-    t0 = time.perf_counter()
-    if name in ("learnspn", "learnspn_dbscan"):
-        from spn_torch.structure import LearnSPNConfig, learn_spn
-
-        conf = dataclass_from(LearnSPNConfig, scfg, "structure")
-        cats = [pre.num_levels] * CLASS_VAR + [NUM_CLASSES]
-        result = learn_spn(train_x.numpy(), cats, conf, seed=seed, progress=progress, class_var=CLASS_VAR)
-    elif name == "clusterarch":
-        from spn_torch.structure import ClusterArchConfig, learn_cluster_architecture
-
-        conf = dataclass_from(ClusterArchConfig, scfg, "structure")
-        result = learn_cluster_architecture(
-            levels["train"].numpy(), data.train_labels, NUM_CLASSES, conf, seed=seed, progress=progress
-        )
-    else:
-        raise ConfigError(f"structure.name: unknown learner {name!r} (learnspn, learnspn_dbscan, clusterarch)")
-    metrics["structure_seconds"] = time.perf_counter() - t0
-    metrics["structure"] = dict(result.stats)
-    dtype = torch.float64 if cfg["model"].get("dtype", "float32") == "float64" else torch.float32
-    t0 = time.perf_counter()
-    comp = compile_graph(result.graph, dtype, class_var=CLASS_VAR)
-    metrics["compile_seconds"] = time.perf_counter() - t0
-    spn = comp.spn
-    wcfg = dataclass_from(WeightLearningConfig, {**dict(cfg["weights"]), "seed": seed}, "weights")
-    val_x = _rows(levels["valid"], data.valid_labels) if len(data.valid_labels) else None
-    t0 = time.perf_counter()
-    spn, history = train_weights(
-        spn, train_x, CLASS_VAR, NUM_CLASSES, wcfg, x_val=val_x, writer=writer, progress=progress
-    )
-    metrics["weight_seconds"] = time.perf_counter() - t0
-    metrics["weight_history"] = history.to_dict()
-    test_x = _rows(levels["test"], data.test_labels)
-    ev = evaluate(spn, test_x, CLASS_VAR, NUM_CLASSES, batch_size=256)
-    metrics["test_log_likelihood"] = float(ev["ll"])
-    metrics["test_conditional_log_likelihood"] = float(ev["cll"])
-    metrics["nodes"] = int(result.stats.get("nodes", 0))
-    metrics["edges"] = int(spn.num_edges())
-    sum_weights = sum(int(layer.mask.sum()) for layer in spn.sum_layers())
-    leaf_entries = int((spn.categorical.log_probs > LOG_ZERO).sum()) + 2 * spn.gaussian.num_leaves
-    metrics["sum_weights"] = sum_weights
-    metrics["parameters"] = sum_weights + leaf_entries  # sum weights + leaf table entries (+ mean, std)
-    meta = policy_metadata(pre, "spn", cfg, structure=name, weights=wcfg.method)
-    return SPNPolicy(pre, spn, meta), result.graph
-
-
-def train_baseline(cfg: Mapping[str, Any], data: LaneData, pre: Preprocess, metrics: dict):
-    """A DFN or CNN policy on the same preprocessing; fills ``metrics``."""
-    mcfg = dict(cfg["model"])
-    name = mcfg.pop("name")
-    torch.manual_seed(int(cfg.get("seed", 0)))
-    net = NETS[name]()
-    policy = NetPolicy(pre, net, policy_metadata(pre, name, cfg))
-    x = policy.inputs(torch.from_numpy(np.ascontiguousarray(data.train_frames)))
-    y = torch.as_tensor(data.train_labels, dtype=torch.long)
-    conf = dataclass_from(NetTrainConfig, {**mcfg, "seed": int(cfg.get("seed", 0))}, "model", ignore=("dtype",))
-    t0 = time.perf_counter()
-    history = train_net(net, x, y, conf, progress=bool(cfg.get("progress", False)))
-    metrics["weight_seconds"] = time.perf_counter() - t0
-    metrics["structure_seconds"] = 0.0
-    metrics["weight_history"] = history
-    metrics["parameters"] = int(sum(p.numel() for p in net.parameters()))
-    metrics["nodes"] = None
-    metrics["edges"] = None
-    return policy
-
-
 def predict(policy: torch.nn.Module, frames: np.ndarray, batch: int = 256) -> np.ndarray:
     """Action probabilities ``(n, 3)`` of ``policy`` on ``frames`` ``(n, 45, 80, 3)``."""
     outs = []
@@ -184,45 +91,91 @@ def predict(policy: torch.nn.Module, frames: np.ndarray, batch: int = 256) -> np
     return np.concatenate(outs) if outs else np.zeros((0, NUM_CLASSES))
 
 
+def check_config(cfg: Mapping[str, Any]):
+    """Validate every config group before any work; returns the augmentation options.
+
+    Raises:
+        ConfigError: naming the group and field.
+    """
+    model = cfg["model"]["name"]
+    if model == "spn":
+        structure_config(cfg)
+        weights_config(cfg)
+    elif model in NETS:
+        net_config(cfg)
+    else:
+        raise ConfigError(f"model.name: unknown model {model!r} (spn, {', '.join(NETS)})")
+    try:
+        aug = augment_config(cfg.get("augment"))
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    frac = cfg["data"].get("validation_fraction", 0.0) or 0.0
+    if not (isinstance(frac, (int, float)) and 0.0 <= float(frac) < 1.0):
+        raise ConfigError(f"data.validation_fraction = {frac!r} must be in [0, 1)")
+    return aug
+
+
+def class_scores(policy: torch.nn.Module, frames: np.ndarray, batch: int = 256) -> np.ndarray:
+    """Uncalibrated log P(y | frame) ``(n, 3)`` (the policy's temperature must still be 1)."""
+    outs = []
+    with torch.inference_mode():
+        for i in range(0, len(frames), batch):
+            outs.append(policy.log_posterior(torch.from_numpy(np.ascontiguousarray(frames[i : i + batch]))).double().numpy())
+    return np.concatenate(outs) if outs else np.zeros((0, NUM_CLASSES))
+
+
 def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
-    """Train, export and measure one policy; returns (and writes) ``metrics.json``."""
+    """Train, calibrate, export and measure one policy; returns (and writes) ``metrics.json``."""
     start = time.perf_counter()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    aug = check_config(cfg)
     if int(cfg.get("threads", 0) or 0) > 0:
         torch.set_num_threads(int(cfg["threads"]))
-    torch.manual_seed(int(cfg.get("seed", 0)))
+    seed = int(cfg.get("seed", 0))
+    torch.manual_seed(seed)
     metrics: dict[str, Any] = {"status": "running", "config": cfg}
 
     t0 = time.perf_counter()
-    data = load_lane_data(cfg["data"])
+    try:
+        data = with_validation(load_lane_data(cfg["data"]), float(cfg["data"].get("validation_fraction", 0.0) or 0.0), seed)
+    except ValueError as err:
+        if isinstance(err, ConfigError):
+            raise
+        raise ConfigError(str(err)) from None
+    train_frames, train_labels = augment_frames(data.train_frames, data.train_labels, aug, seed=seed)
     metrics["data_seconds"] = time.perf_counter() - t0
     metrics["data"] = data.summary()
+    metrics["augment"] = {**aug.to_dict(), "n_train_augmented": int(len(train_labels))}
     pre = Preprocess(str(cfg["preprocess"]["method"]))
     t0 = time.perf_counter()
-    levels = {
-        "train": preprocess_frames(pre, data.train_frames),
-        "test": preprocess_frames(pre, data.test_frames),
-        "valid": preprocess_frames(pre, data.valid_frames),
-    }
+    levels = {"train": preprocess_frames(pre, train_frames), "valid": preprocess_frames(pre, data.valid_frames)}
+    labels = {"train": train_labels, "valid": data.valid_labels}
     metrics["preprocess_seconds"] = time.perf_counter() - t0
     writer = _writer(run_dir, bool(cfg.get("tensorboard", True)))
-    model = cfg["model"]["name"]
-    if model == "spn":
-        policy, graph = train_spn(cfg, data, levels, pre, writer, metrics)
-        graph.save(run_dir / "structure.json")
-    elif model in NETS:
-        policy = train_baseline(cfg, data, pre, metrics)
+    if cfg["model"]["name"] == "spn":
+        policy, save_structure = train_spn(cfg, levels, labels, pre, writer, metrics)
+        save_structure(run_dir / "structure.json")
+        metrics.update(spn_test_scores(policy.spn, preprocess_frames(pre, data.test_frames), data.test_labels))
     else:
-        raise ConfigError(f"model.name: unknown model {model!r} (spn, dfn, cnn)")
+        policy = train_baseline(cfg, (train_frames, train_labels), (data.valid_frames, data.valid_labels), pre, metrics)
 
+    # calibration: a temperature fitted on the validation split, applied inside the policy
+    has_val = len(data.valid_labels) > 0
+    test_scores = class_scores(policy, data.test_frames)
+    temperature = fit_temperature(class_scores(policy, data.valid_frames), data.valid_labels) if has_val else 1.0
+    policy.temperature = float(temperature)
+    metrics["calibration"] = calibration_metrics(test_scores, data.test_labels, temperature)
+    metrics["calibration"]["fitted_on"] = "validation" if has_val else "none (no validation split)"
     probs = predict(policy, data.test_frames)
     metrics.update(classification_metrics(probs, data.test_labels))
     metrics["train_accuracy"] = classification_metrics(predict(policy, data.train_frames), data.train_labels)["accuracy"]
+    metrics["validation_accuracy"] = (classification_metrics(predict(policy, data.valid_frames), data.valid_labels)["accuracy"]
+                                      if has_val else None)
     # the out-of-distribution threshold travels with the policy (docs/probabilistic.md)
-    calib = data.valid_frames if len(data.valid_labels) else data.train_frames
+    calib = data.valid_frames if has_val else data.train_frames
     ood = calibrate_ood(policy, calib, float(cfg.get("ood_quantile", 0.01)))
-    update_metadata(policy, **ood)
+    update_metadata(policy, temperature=float(temperature), **ood)
     metrics["ood"] = ood
     pt_path, npz_path = export_policy(policy, run_dir / "policy.pt")
     metrics["policy"] = str(pt_path)

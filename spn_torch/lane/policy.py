@@ -4,12 +4,14 @@ A policy maps uint8 frames ``(batch, 45, 80, 3)`` BGR to action probabilities ``
 (P(UP), P(LEFT), P(RIGHT)). The exported ``policy.pt`` needs only ``torch`` to load: it carries
 its preprocessing and its metadata (JSON in the attribute ``metadata`` and in the archive's
 extra file ``metadata.json``). For SPN policies ``policy.npz`` holds the same network as plain
-arrays for the numpy runtime in ``deploy/``.
+arrays for the numpy runtime in ``deploy/`` (node-graph networks: ``spn_torch.export``;
+tensorized ones: ``spn_torch.tensorized.export``), with the calibration ``temperature``.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any, Dict, Tuple
 
@@ -19,7 +21,9 @@ from torch import Tensor, nn
 
 from spn_torch.export import spn_arrays
 from spn_torch.lane.preprocess import Preprocess
-from spn_torch.network import CompiledSPN
+from spn_torch.layers.modes import Mode
+from spn_torch.tensorized.export import tensorized_arrays
+from spn_torch.tensorized.network import TensorizedSPN
 
 POLICY_SCHEMA = "spn_torch.policy/1"
 ACTIONS = ["UP", "LEFT", "RIGHT"]
@@ -57,33 +61,50 @@ class SPNPolicy(nn.Module):
 
     Args:
         preprocess: the frame -> levels module used in training.
-        spn: a compiled SPN over ``3601`` variables, the class being variable 3600.
+        spn: a network over ``3601`` variables, the class being variable 3600: a
+            :class:`~spn_torch.network.CompiledSPN` or a
+            :class:`~spn_torch.tensorized.TensorizedSPN` (anything with their query methods).
         metadata: JSON-ready dict (see :func:`policy_metadata`).
+        temperature: the calibration temperature T: probabilities are
+            ``softmax(log S(x, y) / T)`` (1: the SPN's own posterior). ``log_evidence`` is not
+            affected.
     """
 
-    def __init__(self, preprocess: Preprocess, spn: CompiledSPN, metadata: Dict[str, Any]) -> None:
+    def __init__(self, preprocess: Preprocess, spn: nn.Module, metadata: Dict[str, Any], temperature: float = 1.0) -> None:
         super().__init__()
         assert spn.num_vars == NUM_PIXELS + 1, f"SPN has {spn.num_vars} variables, expected {NUM_PIXELS + 1}"
+        _check_temperature(temperature)
         self.preprocess = preprocess
         self.spn = spn
         self.class_var: int = NUM_PIXELS
         self.num_classes: int = len(ACTIONS)
+        self.temperature: float = float(temperature)
         self.metadata: str = json.dumps(metadata)
 
     def _rows(self, frames: Tensor) -> Tensor:
         levels = self.preprocess(frames)
         return torch.cat([levels, torch.zeros(levels.shape[0], 1, dtype=levels.dtype)], 1)
 
+    def _joint(self, frames: Tensor) -> Tensor:
+        """log S(frame, y) ``(batch, 3)``."""
+        return self.spn.class_log_joint(self._rows(frames), self.class_var, self.num_classes)
+
+    def _tempered(self, joint: Tensor) -> Tensor:
+        """Calibrated log P(y | frame) ``(batch, 3)`` from the joint."""
+        if self.temperature == 1.0:
+            return torch.log_softmax(joint, dim=1)
+        return torch.log_softmax(joint / self.temperature, dim=1)
+
     def forward(self, frames: Tensor) -> Tensor:
         """uint8 ``(batch, 45, 80, 3)`` BGR -> float ``(batch, 3)`` probabilities."""
         _check_frames(frames)
-        return self.spn.class_log_posterior(self._rows(frames), self.class_var, self.num_classes).exp()
+        return self._tempered(self._joint(frames)).exp()
 
     @torch.jit.export
     def log_posterior(self, frames: Tensor) -> Tensor:
-        """log P(action | frame), ``(batch, 3)``."""
+        """log P(action | frame), ``(batch, 3)`` (calibrated)."""
         _check_frames(frames)
-        return self.spn.class_log_posterior(self._rows(frames), self.class_var, self.num_classes)
+        return self._tempered(self._joint(frames))
 
     @torch.jit.export
     def forward_masked(self, frames: Tensor, missing_pixels: Tensor) -> Tensor:
@@ -100,23 +121,35 @@ class SPNPolicy(nn.Module):
             [missing_pixels.reshape(frames.shape[0], -1).to(torch.bool),
              torch.zeros(frames.shape[0], 1, dtype=torch.bool)], 1
         )
-        return self.spn.class_log_posterior(rows, self.class_var, self.num_classes, missing).exp()
+        return self._tempered(self.spn.class_log_joint(rows, self.class_var, self.num_classes, missing)).exp()
 
     @torch.jit.export
     def log_evidence(self, frames: Tensor) -> Tensor:
         """log P(frame) with the action summed out, ``(batch,)``: high for familiar frames."""
         _check_frames(frames)
-        rows = self._rows(frames)
-        missing = torch.zeros_like(rows, dtype=torch.bool)
-        missing[:, self.class_var] = True
-        return self.spn(rows, missing)
+        return torch.logsumexp(self._joint(frames), dim=1)
 
     @torch.jit.export
     def probs_and_evidence(self, frames: Tensor) -> Tuple[Tensor, Tensor]:
         """``(probs (batch, 3), log P(frame) (batch,))`` from one pass, for the driver's OOD gate."""
         _check_frames(frames)
-        joint = self.spn.class_log_joint(self._rows(frames), self.class_var, self.num_classes)
-        return torch.softmax(joint, dim=1), torch.logsumexp(joint, dim=1)
+        joint = self._joint(frames)
+        return self._tempered(joint).exp(), torch.logsumexp(joint, dim=1)
+
+
+class TensorizedPolicy(SPNPolicy):
+    """:class:`SPNPolicy` of a :class:`~spn_torch.tensorized.TensorizedSPN`: the same contract; the
+    fully observed queries feed the preprocessed image straight to the network (no row with a
+    class column, no mask)."""
+
+    def _joint(self, frames: Tensor) -> Tensor:
+        levels = self.preprocess(frames).view(frames.shape[0], 45, 80)
+        return self.spn.joint_from_levels(levels, None, Mode.SUM)
+
+
+def _check_temperature(t: float) -> None:
+    if not (isinstance(t, (int, float)) and math.isfinite(t) and t > 0):
+        raise ValueError(f"temperature must be a finite number > 0, got {t!r}")
 
 
 class NetPolicy(nn.Module):
@@ -126,13 +159,16 @@ class NetPolicy(nn.Module):
         preprocess: the frame -> levels module.
         net: maps ``(batch, 1, 45, 80)`` float to ``(batch, 3)`` logits.
         metadata: JSON-ready dict.
+        temperature: calibration temperature T (probabilities ``softmax(logits / T)``).
     """
 
-    def __init__(self, preprocess: Preprocess, net: nn.Module, metadata: Dict[str, Any]) -> None:
+    def __init__(self, preprocess: Preprocess, net: nn.Module, metadata: Dict[str, Any], temperature: float = 1.0) -> None:
         super().__init__()
+        _check_temperature(temperature)
         self.preprocess = preprocess
         self.net = net
         self.scale: float = 1.0 / max(1, preprocess.num_levels - 1)
+        self.temperature: float = float(temperature)
         self.metadata: str = json.dumps(metadata)
 
     def inputs(self, frames: Tensor) -> Tensor:
@@ -142,12 +178,12 @@ class NetPolicy(nn.Module):
     def forward(self, frames: Tensor) -> Tensor:
         """uint8 ``(batch, 45, 80, 3)`` BGR -> float ``(batch, 3)`` probabilities."""
         _check_frames(frames)
-        return torch.softmax(self.net(self.inputs(frames)), dim=1)
+        return torch.softmax(self.net(self.inputs(frames)) / self.temperature, dim=1)
 
     @torch.jit.export
     def log_posterior(self, frames: Tensor) -> Tensor:
         _check_frames(frames)
-        return torch.log_softmax(self.net(self.inputs(frames)), dim=1)
+        return torch.log_softmax(self.net(self.inputs(frames)) / self.temperature, dim=1)
 
 
 def export_policy(policy: nn.Module, path: str | Path, write_arrays: bool = True) -> Tuple[Path, Path | None]:
@@ -159,21 +195,24 @@ def export_policy(policy: nn.Module, path: str | Path, write_arrays: bool = True
     policy = policy.eval()
     for param in policy.parameters():  # an exported policy is for inference: outputs need no grad
         param.requires_grad_(False)
+    spn = getattr(policy, "spn", None)
+    if isinstance(spn, TensorizedSPN):
+        spn.freeze()  # normalized parameters stored once, not recomputed per frame
     scripted = torch.jit.script(policy)
     torch.jit.save(scripted, str(path), _extra_files={"metadata.json": policy.metadata})
     npz_path = None
     if write_arrays and isinstance(policy, SPNPolicy):
         npz_path = path.with_suffix(".npz")
-        arrays = spn_arrays(policy.spn)
-        np.savez(
-            npz_path,
+        arrays = tensorized_arrays(spn) if isinstance(spn, TensorizedSPN) else spn_arrays(spn)
+        arrays.update(
             policy_metadata=np.array(policy.metadata),
             preprocess_method=np.array(policy.preprocess.method),
             legacy_gray=np.array(bool(policy.preprocess.legacy_gray)),
             class_var=np.array(policy.class_var, dtype=np.int64),
             num_classes=np.array(policy.num_classes, dtype=np.int64),
-            **arrays,
+            temperature=np.array(policy.temperature, dtype=np.float64),
         )
+        np.savez(npz_path, **arrays)
     return path, npz_path
 
 

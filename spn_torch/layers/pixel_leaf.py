@@ -78,7 +78,8 @@ class PixelCategoricalLayer(nn.Module):
         return torch.where(missing.unsqueeze(-1), fill, vals)
 
     def patch_values(self, levels: Tensor, missing: Optional[Tensor], mode: Mode, log_probs: Tensor,
-                     product: PatchProductLayer) -> Tensor:
+                     product: PatchProductLayer, table: Optional[Tensor] = None,
+                     rows: Optional[Tensor] = None) -> Tensor:
         """The leaves followed by the first patch product ``product``, fused:
         ``(batch, H, W) -> (batch, out_height, out_width, K)``, equal to
         ``product(self(levels, missing, mode, log_probs))``.
@@ -87,19 +88,32 @@ class PixelCategoricalLayer(nn.Module):
         patch a ``(patch_h * patch_w * (levels + 1))`` vector, and one batched matmul per
         patch against the patch's leaf table gives the product's log-values; the
         ``(batch, H, W, K)`` leaf tensor is never built (several times less memory traffic).
+        With a precomputed flat ``table`` (:meth:`patch_table` of ``mode`` as
+        ``(rows, K)``) and its ``rows`` (:meth:`patch_rows`), as a frozen network keeps them, the
+        products are gathered from it instead: fewer operations for small batches.
         """
         batch = levels.shape[0]
         torch._assert(product.height == self.height and product.width == self.width
                       and product.channels == self.components, "the product does not read these leaves")
         slots = self.levels + 1
         codes = levels if missing is None else torch.where(missing, torch.full_like(levels, self.levels), levels)
+        if table is not None and rows is not None:  # row (patch, offset, slot) of the table; padding rows are 0
+            per_patch = _patches(codes.unsqueeze(-1), product).reshape(batch, -1)
+            picked = table.index_select(0, (per_patch + rows).reshape(-1))
+            out = picked.view(batch, product.out_height * product.out_width, product.patch_h * product.patch_w, -1).sum(2)
+            return out.reshape(batch, product.out_height, product.out_width, self.components)
         onehot = torch.nn.functional.one_hot(codes, slots).to(log_probs.dtype)
-        table = self._patch_table(log_probs, mode, product)
+        table = self.patch_table(log_probs, mode, product)
         onehot = _patches(onehot, product).reshape(batch, -1, product.patch_h * product.patch_w * slots)
         out = torch.einsum("bnq,nqk->bnk", onehot, table)
         return out.reshape(batch, product.out_height, product.out_width, self.components)
 
-    def _patch_table(self, log_probs: Tensor, mode: Mode, product: PatchProductLayer) -> Tensor:
+    def patch_rows(self, product: PatchProductLayer) -> Tensor:
+        """``(num_patches * patch_h * patch_w,)`` first row of each (patch, offset) in the flat table."""
+        n = product.out_height * product.out_width * product.patch_h * product.patch_w
+        return torch.arange(n, device=self.row_offset.device) * (self.levels + 1)
+
+    def patch_table(self, log_probs: Tensor, mode: Mode, product: PatchProductLayer) -> Tensor:
         """``(num_patches, patch_h * patch_w * (levels + 1), K)``: every pixel's table plus its
         missing slot (0, or the maximum in ``Mode.MAX``), channels permuted like ``product``."""
         if mode == Mode.MAX:

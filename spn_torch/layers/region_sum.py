@@ -48,17 +48,25 @@ class RegionSumLayer(nn.Module):
         """Normalized log-weights, the shape of ``logits`` (each sum node's weights sum to one)."""
         return torch.log_softmax(self.logits, dim=-1)
 
-    def forward(self, x: Tensor, mode: Mode, log_weights: Tensor) -> Tensor:
-        """``(batch, height, width, in_channels) -> (batch, height, width, out_channels)`` log-values."""
+    def linear_weights(self, log_weights: Tensor) -> Tensor:
+        """The weights as the ``SUM`` pass multiplies them: ``(in, out)`` shared, ``(h, w, out, in)`` per region."""
+        w = torch.exp(log_weights)
+        return w.t().contiguous() if self.shared else w
+
+    def forward(self, x: Tensor, mode: Mode, log_weights: Tensor, weights: Optional[Tensor] = None) -> Tensor:
+        """``(batch, height, width, in_channels) -> (batch, height, width, out_channels)`` log-values.
+
+        ``weights``: :meth:`linear_weights` precomputed (a frozen network keeps them), else derived.
+        """
         torch._assert(x.dim() == 4 and x.shape[1] == self.height and x.shape[2] == self.width
                       and x.shape[3] == self.in_channels, "region sum input has the wrong shape")
         if mode == Mode.SUM:
             # the shift m cancels in the value and in the gradient, so it needs no backward pass
             m = x.detach().amax(dim=-1, keepdim=True)
             e = torch.exp(x - m)
-            w = torch.exp(log_weights)
+            w = self.linear_weights(log_weights) if weights is None else weights
             if self.shared:
-                y = torch.matmul(e, w.t())
+                y = torch.matmul(e, w)
             else:  # one batched matmul per region (einsum puts the regions in the batch dimension)
                 y = torch.einsum("bhwi,hwoi->bhwo", e, w)
             # y >= (largest weight) * 1 > 0 unless weights underflow; the tiny floor keeps log finite

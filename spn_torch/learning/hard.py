@@ -54,6 +54,9 @@ class HardLearner:
     """One hard-gradient update per mini-batch: w += lr * counts / w, L2, floor, renormalize."""
 
     def __init__(self, model: Union["FullModel", "ReducedModel"], config: WeightLearningConfig) -> None:
+        if config.learn_leaves:
+            raise ValueError(f"learn_leaves with method {config.method!r} on a compiled network: its leaves are "
+                             "learned by the soft methods 'g'/'d' and by hard EM 'em'")
         if config.optimizer != "sgd":
             raise ValueError(f"method {config.method!r} on a compiled network updates in w-space with 'sgd'; "
                              f"optimizer {config.optimizer!r} is for its soft methods 'g' and 'd'")

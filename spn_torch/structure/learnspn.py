@@ -19,7 +19,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from contextlib import contextmanager
-from typing import Iterator, Sequence
+from typing import Any, Iterator, Optional, Sequence
 
 import numpy as np
 import torch
@@ -39,15 +39,18 @@ class LearnResult:
     """What every structure learner returns.
 
     Attributes:
-        graph: the learned node graph.
+        graph: the learned node graph (None for a tensorized structure).
         seconds: wall time of learning.
         stats: nodes, edges, sums, products, leaves, depth, num_vars, learn_seconds, plus
             learner-specific counts (e.g. gtests_run).
+        network: a ready ``torch.nn.Module`` of dense layers (a tensorized structure such as
+            ``convspn``, see :mod:`spn_torch.tensorized`) instead of a graph to compile.
     """
 
-    graph: Graph
+    graph: Optional[Graph]
     seconds: float
     stats: dict = field(default_factory=dict)
+    network: Any = None
 
     def summary(self) -> str:
         """One line: the stats as ``key=value``."""

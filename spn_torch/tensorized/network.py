@@ -60,6 +60,7 @@ class TensorizedSPN(nn.Module):
     """
 
     frozen_params: List[Tensor]
+    frozen_linear: List[Tensor]
 
     def __init__(self, leaf: PixelCategoricalLayer, stages: List[ConvStage], root: ClassRootLayer, config: str = "{}") -> None:
         super().__init__()
@@ -92,6 +93,7 @@ class TensorizedSPN(nn.Module):
         self.log_zero: float = LOG_ZERO
         self.frozen: bool = False
         self.frozen_params: List[Tensor] = []
+        self.frozen_linear: List[Tensor] = []  # [stage-0 patch table, its rows, linear weights of every stage]
 
     # ------------------------------------------------------------------ parameters
     def log_params(self) -> List[Tensor]:
@@ -112,7 +114,13 @@ class TensorizedSPN(nn.Module):
         """Store the normalized parameters once, for inference (call :meth:`unfreeze` to train again)."""
         self.frozen = False
         with torch.no_grad():
-            self.frozen_params = [p.detach().clone() for p in self.log_params()]
+            params = [p.detach().clone() for p in self.log_params()]
+            table = self.leaf.patch_table(params[0], Mode.SUM, self.stages[0].product)
+            linear = [table.reshape(-1, self.components).contiguous(), self.leaf.patch_rows(self.stages[0].product)]
+            for i, stage in enumerate(self.stages):
+                linear.append(stage.sum.linear_weights(params[i + 1]))
+        self.frozen_params = params
+        self.frozen_linear = linear
         self.frozen = True
         return self
 
@@ -120,6 +128,7 @@ class TensorizedSPN(nn.Module):
     def unfreeze(self) -> "TensorizedSPN":
         self.frozen = False
         self.frozen_params = []
+        self.frozen_linear = []
         return self
 
     # ------------------------------------------------------------------ rows
@@ -160,7 +169,10 @@ class TensorizedSPN(nn.Module):
         """``log S_c(x)`` ``(batch, C)`` from pixels ``(batch, H, W)``, and each stage's sum input
         (its products ``(batch, h, w, channels)``) plus the top product's input. The leaves and
         the first product run fused (:meth:`PixelCategoricalLayer.patch_values`)."""
-        first = self.leaf.patch_values(levels, missing, mode, params[0], self.stages[0].product)
+        fast = self.frozen and mode == Mode.SUM
+        table: Optional[Tensor] = self.frozen_linear[0] if fast else None
+        rows: Optional[Tensor] = self.frozen_linear[1] if fast else None
+        first = self.leaf.patch_values(levels, missing, mode, params[0], self.stages[0].product, table, rows)
         return self._above(first, mode, params)
 
     def class_values_from_leaves(self, leaves: Tensor, mode: Mode, params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
@@ -170,10 +182,12 @@ class TensorizedSPN(nn.Module):
     def _above(self, first: Tensor, mode: Mode, params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
         inputs: List[Tensor] = []
         x = first
+        fast = self.frozen and mode == Mode.SUM
         for i, stage in enumerate(self.stages):
             p = x if i == 0 else stage.product(x)
             inputs.append(p)
-            x = stage.sum(p, mode, params[i + 1])
+            weights: Optional[Tensor] = self.frozen_linear[i + 2] if fast else None
+            x = stage.sum(p, mode, params[i + 1], weights)
         inputs.append(x)
         return self.top(x).reshape(x.shape[0], self.num_classes), inputs
 

@@ -1,0 +1,182 @@
+"""Model training steps of the main job: an SPN (structure from the registry, then weights) or a
+neural baseline, on the run's training rows, with early stopping on its validation rows.
+
+The structure learner is looked up by name in :data:`spn_torch.structure.LEARNERS` and its
+options class in :data:`spn_torch.structure.CONFIGS` (``register_learner`` adds one); a graph
+learner's result is compiled, a tensorized one (``convspn``) is already a network.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any, Callable, Mapping, Tuple
+
+import numpy as np
+import torch
+
+from spn_torch.compile import compile_graph
+from spn_torch.lane.baselines import NETS, NetTrainConfig, train_net
+from spn_torch.lane.policy import NetPolicy, SPNPolicy, TensorizedPolicy, policy_metadata
+from spn_torch.lane.preprocess import Preprocess
+from spn_torch.logspace import LOG_ZERO
+from spn_torch.tensorized import TensorizedSPN
+from spn_torch.tensorized.export import save_tensorized
+
+CLASS_VAR = 45 * 80
+NUM_CLASSES = 3
+IMAGE_SHAPE = (45, 80)
+STRUCTURE_ONLY_FIELDS = ("name", "weights")  # 'weights': the structure's weight-learning defaults
+
+
+class ConfigError(ValueError):
+    """A configuration field is missing or invalid; the message names it."""
+
+
+def dataclass_from(cls: type, fields: Mapping[str, Any], group: str, ignore: tuple[str, ...] = ("name",)):
+    """Build the frozen config dataclass ``cls`` from a config group, naming unknown fields."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    given = {k: v for k, v in fields.items() if k not in ignore}
+    unknown = sorted(set(given) - known)
+    if unknown:
+        raise ConfigError(f"{group}: unknown field(s) {unknown}; {cls.__name__} accepts {sorted(known)}")
+    try:
+        return cls(**given)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{group}: {err}") from None
+
+
+def structure_config(cfg: Mapping[str, Any]) -> Tuple[str, Any]:
+    """``(learner name, validated options)`` of the ``structure`` group; a tensorized structure is
+    also checked against the 45x80 image, so a bad one fails before any data is loaded."""
+    from spn_torch.structure import CONFIGS, LEARNERS
+    from spn_torch.tensorized import ConvSPNConfig, plan_stages
+
+    scfg = dict(cfg["structure"])
+    name = scfg.get("name", "learnspn")
+    if name not in LEARNERS or name not in CONFIGS:
+        raise ConfigError(f"structure.name: unknown learner {name!r} ({', '.join(sorted(LEARNERS))})")
+    conf = dataclass_from(CONFIGS[name], scfg, "structure", ignore=STRUCTURE_ONLY_FIELDS)
+    if isinstance(conf, ConvSPNConfig):
+        try:
+            plan_stages(conf, IMAGE_SHAPE[0], IMAGE_SHAPE[1], NUM_CLASSES)
+        except ValueError as err:
+            raise ConfigError(f"structure: {err}") from None
+    return name, conf
+
+
+def weights_config(cfg: Mapping[str, Any]):
+    from spn_torch.learning import WeightLearningConfig
+
+    return dataclass_from(WeightLearningConfig, {**dict(cfg["weights"]), "seed": int(cfg.get("seed", 0))}, "weights")
+
+
+def rows_of(levels: torch.Tensor, labels: np.ndarray) -> torch.Tensor:
+    """``(n, 3601)`` int64: the pixel levels with the label as the last column."""
+    return torch.cat([levels, torch.as_tensor(labels, dtype=torch.long).view(-1, 1)], 1)
+
+
+def network_metrics(spn: torch.nn.Module) -> dict[str, int]:
+    """``edges``, ``sum_nodes``, ``sum_weights`` and ``parameters`` (sum weights + leaf table entries)."""
+    if isinstance(spn, TensorizedSPN):
+        st = spn.size_stats()
+        return {"edges": st["edges"], "sum_nodes": st["sum_nodes"], "sum_weights": st["sum_weights"],
+                "parameters": st["parameters"]}
+    layers = spn.sum_layers()
+    sum_weights = sum(int(layer.mask.sum()) for layer in layers)
+    leaf_entries = int((spn.categorical.log_probs > LOG_ZERO).sum()) + 2 * spn.gaussian.num_leaves
+    return {"edges": int(spn.num_edges()), "sum_nodes": sum(int(m.num_nodes) for m in layers),
+            "sum_weights": sum_weights, "parameters": sum_weights + leaf_entries}
+
+
+def train_spn(cfg: Mapping[str, Any], levels: dict[str, torch.Tensor], labels: dict[str, np.ndarray],
+              pre: Preprocess, writer: Any, metrics: dict) -> Tuple[SPNPolicy, Callable[[Path], Path]]:
+    """Structure + weights for an SPN policy; fills ``metrics``.
+
+    Args:
+        levels / labels: ``train`` (possibly augmented) and ``valid`` preprocessed frames
+            ``(n, 3600)`` and labels ``(n,)``.
+    Returns:
+        the policy and a function writing the trained network to a path (``structure.json``:
+        the node graph with the trained weights, or a tensorized network's file + weights).
+    """
+    from spn_torch.learning import train_weights
+    from spn_torch.structure import learn_structure
+
+    seed = int(cfg.get("seed", 0))
+    progress = bool(cfg.get("progress", False))
+    name, conf = structure_config(cfg)
+    wcfg = weights_config(cfg)
+    dtype = torch.float64 if cfg["model"].get("dtype", "float32") == "float64" else torch.float32
+    t0 = time.perf_counter()
+    result = learn_structure(name, levels["train"].numpy(), num_categories=[pre.num_levels] * CLASS_VAR,
+                             labels=labels["train"], num_classes=NUM_CLASSES, config=conf, seed=seed,
+                             progress=progress, image_shape=IMAGE_SHAPE)
+    metrics["structure_seconds"] = time.perf_counter() - t0
+    metrics["structure"] = dict(result.stats)
+    t0 = time.perf_counter()
+    if result.network is not None:
+        spn = result.network.to(dtype)
+        comp = None
+    else:
+        comp = compile_graph(result.graph, dtype, class_var=CLASS_VAR)
+        spn = comp.spn
+    metrics["compile_seconds"] = time.perf_counter() - t0
+    train_x = rows_of(levels["train"], labels["train"])
+    val_x = rows_of(levels["valid"], labels["valid"]) if len(labels["valid"]) else None
+    t0 = time.perf_counter()
+    spn, history = train_weights(spn, train_x, CLASS_VAR, NUM_CLASSES, wcfg, x_val=val_x, writer=writer, progress=progress)
+    metrics["weight_seconds"] = time.perf_counter() - t0
+    metrics["weight_history"] = history.to_dict()
+    metrics["nodes"] = int(result.stats.get("nodes", 0))
+    metrics.update(network_metrics(spn))
+    meta = policy_metadata(pre, "spn", dict(cfg), structure=name, weights=wcfg.method)
+    if isinstance(spn, TensorizedSPN):
+        return TensorizedPolicy(pre, spn, meta), lambda path: save_tensorized(spn, path)
+
+    def save_graph(path: Path) -> Path:
+        comp.write_weights(result.graph).save(path)  # the trained weights, not the learner's
+        return Path(path)
+
+    return SPNPolicy(pre, spn, meta), save_graph
+
+
+def spn_test_scores(spn: torch.nn.Module, levels: torch.Tensor, labels: np.ndarray, method: str = "d") -> dict[str, float]:
+    """Mean test log-likelihood log P(x, y) and conditional log-likelihood log P(y | x) of an SPN."""
+    from spn_torch.learning import WeightLearningConfig
+    from spn_torch.learning.train import make_model
+
+    model = make_model(spn, CLASS_VAR, NUM_CLASSES, WeightLearningConfig(method="s"))
+    ev = model.evaluate(model.prepare(rows_of(levels, labels)))
+    return {"test_log_likelihood": float(ev["ll"]), "test_conditional_log_likelihood": float(ev["cll"])}
+
+
+def net_config(cfg: Mapping[str, Any]) -> NetTrainConfig:
+    mcfg = dict(cfg["model"])
+    return dataclass_from(NetTrainConfig, {**mcfg, "seed": int(cfg.get("seed", 0))}, "model", ignore=("name", "dtype"))
+
+
+def train_baseline(cfg: Mapping[str, Any], train: Tuple[np.ndarray, np.ndarray], valid: Tuple[np.ndarray, np.ndarray],
+                   pre: Preprocess, metrics: dict) -> NetPolicy:
+    """A DFN or CNN policy on the same preprocessing, frames and validation split; fills ``metrics``."""
+    name = cfg["model"]["name"]
+    conf = net_config(cfg)
+    torch.manual_seed(int(cfg.get("seed", 0)))
+    net = NETS[name]()
+    policy = NetPolicy(pre, net, policy_metadata(pre, name, dict(cfg)))
+
+    def inputs(frames: np.ndarray) -> torch.Tensor:
+        return policy.inputs(torch.from_numpy(np.ascontiguousarray(frames)))
+
+    y = torch.as_tensor(train[1], dtype=torch.long)
+    x_val = inputs(valid[0]) if len(valid[1]) else None
+    y_val = torch.as_tensor(valid[1], dtype=torch.long) if len(valid[1]) else None
+    t0 = time.perf_counter()
+    history = train_net(net, inputs(train[0]), y, conf, progress=bool(cfg.get("progress", False)), x_val=x_val, y_val=y_val)
+    metrics["weight_seconds"] = time.perf_counter() - t0
+    metrics["structure_seconds"] = 0.0
+    metrics["weight_history"] = history
+    metrics["parameters"] = int(sum(p.numel() for p in net.parameters()))
+    metrics["nodes"] = metrics["edges"] = metrics["sum_nodes"] = None
+    return policy
