@@ -2,7 +2,7 @@
 
 Examples::
 
-    python train.py                                   # synthetic data, Q4, LearnSPN, hard disc. GD
+    python train.py                                   # synthetic data, binarized, convspn, Adam on the CLL
     python train.py data=npy data.dir=/data preprocess=q4 structure=learnspn weights=d
     python train.py -m experiment=table2              # the paper's Table 2 sweep
 
@@ -30,10 +30,14 @@ log = logging.getLogger("train")
 
 
 def summary_line(m: dict) -> str:
+    val = m.get("validation_accuracy")
+    cal = m.get("calibration") or {}
     return (
-        f"accuracy {m['accuracy']:.3f} (train {m['train_accuracy']:.3f}) | {m['ms_per_frame']:.3f} ms/frame | "
-        f"structure {m['structure_seconds']:.1f} s, weights {m['weight_seconds']:.1f} s, "
-        f"total {m['total_seconds']:.1f} s | edges {m['edges']} | {m['policy']}"
+        f"accuracy {m['accuracy']:.3f} (train {m['train_accuracy']:.3f}"
+        + (f", validation {val:.3f}" if val is not None else "") + ") | "
+        f"ECE {cal.get('ece_raw', float('nan')):.3f} -> {cal.get('ece', float('nan')):.3f} (T {cal.get('temperature', 1.0):.2f}) | "
+        f"{m['ms_per_frame']:.3f} ms/frame | structure {m['structure_seconds']:.1f} s, weights {m['weight_seconds']:.1f} s, "
+        f"total {m['total_seconds']:.1f} s | sum nodes {m.get('sum_nodes')}, edges {m['edges']} | {m['policy']}"
     )
 
 
@@ -54,7 +58,7 @@ def main(cfg: DictConfig) -> float | None:
             raise
         return None
     log.info(summary_line(metrics))
-    print(json.dumps({k: metrics[k] for k in ("accuracy", "ms_per_frame", "total_seconds", "edges")}))
+    print(json.dumps({k: metrics.get(k) for k in ("accuracy", "ms_per_frame", "total_seconds", "edges", "sum_nodes")}))
     return metrics["accuracy"]
 
 

@@ -14,7 +14,8 @@ seed: 0
 progress: true          # progress bars in the terminal
 tensorboard: true       # write TensorBoard logs into the run folder
 latency_repeats: 200    # single-frame calls timed for ms_per_frame (one thread)
-threads: 0              # torch threads for training (0 = torch's default)
+threads: 1              # torch threads for training (0 = torch's default); on the shared 2-core
+                        # machine one thread trained the convspn 2-5x faster than two
 fail_fast: null         # null: raise in single runs, record and continue in sweeps
 ood_quantile: 0.01      # share of validation frames below the out-of-distribution threshold
 

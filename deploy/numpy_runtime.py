@@ -168,8 +168,11 @@ class NumpyPolicy:
         """Class posterior ``(batch, num_classes)`` and log P(frame) ``(batch,)`` (class summed out)."""
         pixels = preprocess(frames, self.method, self.legacy_gray)
         batch, c = pixels.shape[0], self.num_classes
+        scores = None
         if isinstance(self.spn, NumpyTensorizedSPN):
             joint = self.spn.class_log_joint(pixels)
+            if self.spn.max_classes:  # classified by max-product class scores; log P(frame) stays the sum
+                scores = self.spn.class_log_joint(pixels, max_product=True)
         else:
             rows = np.insert(pixels, self.class_var, 0, axis=1)
             rows = np.repeat(rows, c, axis=0)
@@ -177,7 +180,9 @@ class NumpyPolicy:
             joint = self.spn.log_value(rows).reshape(batch, c)
         top = joint.max(axis=1, keepdims=True)
         evidence = (top + np.log(np.exp(joint - top).sum(axis=1, keepdims=True)))[:, 0]
-        scaled = (joint - top) / self.temperature  # calibration temperature (1: the SPN's posterior)
+        if scores is None:
+            scores = joint
+        scaled = (scores - scores.max(axis=1, keepdims=True)) / self.temperature  # calibration temperature
         p = np.exp(scaled)
         return p / p.sum(axis=1, keepdims=True), evidence
 

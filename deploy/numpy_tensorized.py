@@ -42,7 +42,7 @@ class _Stage:
         self.perm = perm.astype(np.int64)
         self.weights = np.exp(log_w.astype(np.float64))
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
+    def __call__(self, x: np.ndarray, max_product: bool = False) -> np.ndarray:
         b = x.shape[0]
         if x.shape[1:] != (self.h, self.w, self.k_in):
             raise ValueError(f"stage input must be (batch, {self.h}, {self.w}, {self.k_in}), got {x.shape}")
@@ -51,6 +51,12 @@ class _Stage:
         if not self.aligned:
             x = np.take_along_axis(x, self.perm[None, None, :, None, :, :], axis=5)
         prod = x.sum(axis=4).sum(axis=2)  # (b, oh, ow, K_in)
+        if max_product:
+            with np.errstate(divide="ignore"):
+                log_w = np.log(self.weights)
+            if log_w.ndim == 2:
+                return (prod[..., None, :] + log_w).max(axis=-1)
+            return (prod[..., None, :] + log_w[None]).max(axis=-1)
         m = prod.max(axis=-1, keepdims=True)
         e = np.exp(prod - m)
         if self.weights.ndim == 2:
@@ -88,12 +94,14 @@ class NumpyTensorizedSPN:
                                       _key(arrays, f"stage{i}_log_weights", source), f"{source}: stage{i}"))
         if not self.stages or self.stages[-1].k_out != self.num_classes:
             raise PolicyFormatError(f"{source}: the last stage must have one sum per class ({self.num_classes})")
+        self.max_classes = str(arrays["class_scores"]) == "max" if "class_scores" in arrays else False
         # gather index of leaf_log_probs: pixel p, level v -> row p * L + v
         self.table = self.leaf.reshape(self.height * self.width * self.num_values, k)
         self.row_offset = np.arange(self.height * self.width, dtype=np.int64) * self.num_values
 
-    def class_log_joint(self, pixels: np.ndarray) -> np.ndarray:
-        """log S(x, y) for every class ``(batch, C)`` from fully observed levels ``(batch, H * W)``."""
+    def class_log_joint(self, pixels: np.ndarray, max_product: bool = False) -> np.ndarray:
+        """log S(x, y) for every class ``(batch, C)`` from fully observed levels ``(batch, H * W)``
+        (``max_product``: the max-product values, the class scores of ``class_scores = "max"``)."""
         pixels = np.asarray(pixels)
         if pixels.ndim != 2 or pixels.shape[1] != self.height * self.width:
             raise ValueError(f"pixels must be (batch, {self.height * self.width}), got {pixels.shape}")
@@ -102,5 +110,5 @@ class NumpyTensorizedSPN:
         b = pixels.shape[0]
         x = self.table[pixels.astype(np.int64) + self.row_offset].reshape(b, self.height, self.width, -1)
         for stage in self.stages:
-            x = stage(x)
+            x = stage(x, max_product)
         return x.reshape(b, -1, self.num_classes).sum(axis=1) + self.log_prior

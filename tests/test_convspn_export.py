@@ -10,6 +10,7 @@ from deploy.numpy_runtime import load_npz
 from deploy.runtime import load_policy
 from spn_torch.lane.policy import TensorizedPolicy, export_policy, policy_metadata
 from spn_torch.lane.preprocess import Preprocess
+from spn_torch.layers.modes import Mode
 from spn_torch.tensorized import ConvSPNConfig, build_convspn
 from spn_torch.tensorized.export import load_tensorized, save_tensorized
 
@@ -97,3 +98,20 @@ def test_trained_network_file_round_trips(tmp_path: Path) -> None:
     rows = torch.randint(0, 4, (5, 3601))
     rows[:, -1] = torch.randint(0, 3, (5,))
     assert torch.allclose(back(rows), net(rows), atol=1e-9)
+
+
+def test_max_product_class_scores_in_both_runtimes(tmp_path: Path) -> None:
+    policy = lane_policy("q2_shuffled", temperature=1.3)
+    policy.spn.max_classes = True
+    x = frames()
+    levels = policy.preprocess(torch.from_numpy(x)).view(-1, 45, 80)
+    with torch.no_grad():
+        scores = policy.spn.joint_from_levels(levels, None, Mode.MAX)
+        joint = policy.spn.joint_from_levels(levels, None, Mode.SUM)
+        probs, ev = policy.probs_and_evidence(torch.from_numpy(x))
+    assert torch.allclose(probs, torch.softmax(scores / 1.3, 1)) and torch.allclose(ev, torch.logsumexp(joint, 1))
+    _, npz = export_policy(policy, tmp_path / "policy.pt")
+    p_np, ev_np = load_npz(npz).predict_with_evidence(x)
+    np.testing.assert_allclose(p_np, probs.numpy(), atol=1e-9)
+    np.testing.assert_allclose(ev_np, ev.numpy(), rtol=1e-10)
+    assert load_tensorized(save_tensorized(policy.spn, tmp_path / "s.json"), torch.float64).max_classes

@@ -4,3 +4,4 @@ epochs: 30
 batch_size: 50
 lr: 0.001
 weight_decay: 0.0
+patience: 5          # early stopping on the validation loss (0: train every epoch)

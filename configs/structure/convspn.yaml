@@ -14,8 +14,8 @@ smoothing: 1.0
 # Weight-learning defaults of this structure, per method: the weights group reads each field
 # from here (configs/weights/*.yaml, oc.select); a command-line weights.<field>=... still wins.
 weights:
-  d: {optimizer: adam, lr: 0.03, epochs: 8, batch_size: 50, patience: 3, learn_leaves: true, hybrid: 0.0}
-  g: {optimizer: adam, lr: 0.03, epochs: 8, batch_size: 50, patience: 3, learn_leaves: true}
-  hd: {optimizer: adam, lr: 0.03, epochs: 8, batch_size: 50, patience: 3, learn_leaves: true}
-  hg: {optimizer: adam, lr: 0.03, epochs: 8, batch_size: 50, patience: 3, learn_leaves: true}
-  em: {epochs: 8, batch_size: 500, smoothing: 1.0, patience: 3, learn_leaves: true}
+  d: {optimizer: adam, lr: 0.03, epochs: 8, batch_size: 50, patience: 3, learn_leaves: true, hybrid: 0.0, monitor_rows: 500}
+  g: {optimizer: adam, lr: 0.03, epochs: 8, batch_size: 50, patience: 3, learn_leaves: true, monitor_rows: 500}
+  hd: {optimizer: adam, lr: 0.03, epochs: 8, batch_size: 50, patience: 3, learn_leaves: true, monitor_rows: 500}
+  hg: {optimizer: adam, lr: 0.03, epochs: 8, batch_size: 50, patience: 3, learn_leaves: true, monitor_rows: 500}
+  em: {epochs: 8, batch_size: 500, smoothing: 1.0, patience: 3, learn_leaves: true, monitor_rows: 500}

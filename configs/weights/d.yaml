@@ -10,4 +10,5 @@ l2: ${oc.select:structure.weights.d.l2,0.0}
 patience: ${oc.select:structure.weights.d.patience,0}
 learn_leaves: ${oc.select:structure.weights.d.learn_leaves,false}
 renormalize: true
+monitor_rows: ${oc.select:structure.weights.d.monitor_rows,0}   # training rows the per-epoch metrics use (0: all)
 hybrid: ${oc.select:structure.weights.d.hybrid,0.0}   # weight of log P(x, y) / num_vars added to the CLL (tensorized networks)

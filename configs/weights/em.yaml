@@ -6,3 +6,4 @@ batch_size: ${oc.select:structure.weights.em.batch_size,500}
 smoothing: ${oc.select:structure.weights.em.smoothing,1.0}
 patience: ${oc.select:structure.weights.em.patience,0}
 learn_leaves: ${oc.select:structure.weights.em.learn_leaves,false}
+monitor_rows: ${oc.select:structure.weights.em.monitor_rows,0}

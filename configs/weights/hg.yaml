@@ -10,3 +10,4 @@ l2: ${oc.select:structure.weights.hg.l2,0.0}
 patience: ${oc.select:structure.weights.hg.patience,0}
 learn_leaves: ${oc.select:structure.weights.hg.learn_leaves,false}
 renormalize: true
+monitor_rows: ${oc.select:structure.weights.hg.monitor_rows,0}   # training rows the per-epoch metrics use (0: all)

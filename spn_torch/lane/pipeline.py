@@ -180,7 +180,9 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     pt_path, npz_path = export_policy(policy, run_dir / "policy.pt")
     metrics["policy"] = str(pt_path)
     metrics["policy_arrays"] = str(npz_path) if npz_path else None
-    metrics["ms_per_frame"] = measure_latency(policy, data.test_frames[0], int(cfg.get("latency_repeats", 200)))
+    # the latency of the file the robot loads
+    metrics["ms_per_frame"] = measure_latency(torch.jit.load(str(pt_path)), data.test_frames[0],
+                                              int(cfg.get("latency_repeats", 200)))
     metrics["total_seconds"] = time.perf_counter() - start
     metrics["status"] = "ok"
     if writer is not None:

@@ -89,6 +89,11 @@ class SPNPolicy(nn.Module):
         """log S(frame, y) ``(batch, 3)``."""
         return self.spn.class_log_joint(self._rows(frames), self.class_var, self.num_classes)
 
+    def _scores(self, frames: Tensor) -> Tuple[Tensor, Tensor]:
+        """``(class scores (batch, 3), log P(frame) (batch,))``; for an SPN the scores are the joint."""
+        joint = self._joint(frames)
+        return joint, torch.logsumexp(joint, dim=1)
+
     def _tempered(self, joint: Tensor) -> Tensor:
         """Calibrated log P(y | frame) ``(batch, 3)`` from the joint."""
         if self.temperature == 1.0:
@@ -98,13 +103,13 @@ class SPNPolicy(nn.Module):
     def forward(self, frames: Tensor) -> Tensor:
         """uint8 ``(batch, 45, 80, 3)`` BGR -> float ``(batch, 3)`` probabilities."""
         _check_frames(frames)
-        return self._tempered(self._joint(frames)).exp()
+        return self._tempered(self._scores(frames)[0]).exp()
 
     @torch.jit.export
     def log_posterior(self, frames: Tensor) -> Tensor:
         """log P(action | frame), ``(batch, 3)`` (calibrated)."""
         _check_frames(frames)
-        return self._tempered(self._joint(frames))
+        return self._tempered(self._scores(frames)[0])
 
     @torch.jit.export
     def forward_masked(self, frames: Tensor, missing_pixels: Tensor) -> Tensor:
@@ -127,14 +132,14 @@ class SPNPolicy(nn.Module):
     def log_evidence(self, frames: Tensor) -> Tensor:
         """log P(frame) with the action summed out, ``(batch,)``: high for familiar frames."""
         _check_frames(frames)
-        return torch.logsumexp(self._joint(frames), dim=1)
+        return self._scores(frames)[1]
 
     @torch.jit.export
     def probs_and_evidence(self, frames: Tensor) -> Tuple[Tensor, Tensor]:
         """``(probs (batch, 3), log P(frame) (batch,))`` from one pass, for the driver's OOD gate."""
         _check_frames(frames)
-        joint = self._joint(frames)
-        return self._tempered(joint).exp(), torch.logsumexp(joint, dim=1)
+        scores, evidence = self._scores(frames)
+        return self._tempered(scores).exp(), evidence
 
 
 class TensorizedPolicy(SPNPolicy):
@@ -144,7 +149,16 @@ class TensorizedPolicy(SPNPolicy):
 
     def _joint(self, frames: Tensor) -> Tensor:
         levels = self.preprocess(frames).view(frames.shape[0], 45, 80)
-        return self.spn.joint_from_levels(levels, None, Mode.SUM)
+        return self.spn.class_scores_from_levels(levels, None)
+
+    def _scores(self, frames: Tensor) -> Tuple[Tensor, Tensor]:
+        """Class scores and log P(frame); a network classifying by max-product class scores
+        (``spn.max_classes``, after hard gradient training) needs a second, sum-product pass."""
+        levels = self.preprocess(frames).view(frames.shape[0], 45, 80)
+        joint = self.spn.joint_from_levels(levels, None, Mode.SUM)
+        if self.spn.max_classes:
+            return self.spn.joint_from_levels(levels, None, Mode.MAX), torch.logsumexp(joint, dim=1)
+        return joint, torch.logsumexp(joint, dim=1)
 
 
 def _check_temperature(t: float) -> None:

@@ -9,6 +9,7 @@ learner's result is compiled, a tensorized one (``convspn``) is already a networ
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping, Tuple
@@ -27,7 +28,8 @@ from spn_torch.tensorized.export import save_tensorized
 CLASS_VAR = 45 * 80
 NUM_CLASSES = 3
 IMAGE_SHAPE = (45, 80)
-STRUCTURE_ONLY_FIELDS = ("name", "weights")  # 'weights': the structure's weight-learning defaults
+# 'weights': the structure's weight-learning defaults; 'search': a grid of options tried on validation
+STRUCTURE_ONLY_FIELDS = ("name", "weights", "search")
 
 
 class ConfigError(ValueError):
@@ -47,9 +49,13 @@ def dataclass_from(cls: type, fields: Mapping[str, Any], group: str, ignore: tup
         raise ConfigError(f"{group}: {err}") from None
 
 
-def structure_config(cfg: Mapping[str, Any]) -> Tuple[str, Any]:
-    """``(learner name, validated options)`` of the ``structure`` group; a tensorized structure is
-    also checked against the 45x80 image, so a bad one fails before any data is loaded."""
+def structure_candidates(cfg: Mapping[str, Any]) -> Tuple[str, list]:
+    """``(learner name, [(overrides, validated options), ...])`` of the ``structure`` group.
+
+    Without ``structure.search`` there is one candidate (no overrides). ``search`` maps option
+    names to lists of values; every combination is a candidate (validated here, before any data
+    is loaded; a tensorized structure is also checked against the 45x80 image).
+    """
     from spn_torch.structure import CONFIGS, LEARNERS
     from spn_torch.tensorized import ConvSPNConfig, plan_stages
 
@@ -57,13 +63,31 @@ def structure_config(cfg: Mapping[str, Any]) -> Tuple[str, Any]:
     name = scfg.get("name", "learnspn")
     if name not in LEARNERS or name not in CONFIGS:
         raise ConfigError(f"structure.name: unknown learner {name!r} ({', '.join(sorted(LEARNERS))})")
-    conf = dataclass_from(CONFIGS[name], scfg, "structure", ignore=STRUCTURE_ONLY_FIELDS)
-    if isinstance(conf, ConvSPNConfig):
-        try:
-            plan_stages(conf, IMAGE_SHAPE[0], IMAGE_SHAPE[1], NUM_CLASSES)
-        except ValueError as err:
-            raise ConfigError(f"structure: {err}") from None
-    return name, conf
+    search = scfg.get("search") or {}
+    if not isinstance(search, Mapping) or not all(isinstance(v, (list, tuple)) and v for v in search.values()):
+        raise ConfigError(f"structure.search must map option names to non-empty lists of values, got {search!r}")
+    known = {f.name for f in dataclasses.fields(CONFIGS[name])}
+    unknown = sorted(set(search) - known)
+    if unknown:
+        raise ConfigError(f"structure.search: unknown field(s) {unknown}; {CONFIGS[name].__name__} accepts {sorted(known)}")
+    keys = sorted(search)
+    out = []
+    for values in itertools.product(*[list(search[k]) for k in keys]):
+        overrides = dict(zip(keys, values))
+        conf = dataclass_from(CONFIGS[name], {**scfg, **overrides}, "structure", ignore=STRUCTURE_ONLY_FIELDS)
+        if isinstance(conf, ConvSPNConfig):
+            try:
+                plan_stages(conf, IMAGE_SHAPE[0], IMAGE_SHAPE[1], NUM_CLASSES)
+            except ValueError as err:
+                raise ConfigError(f"structure: {err}") from None
+        out.append((overrides, conf))
+    return name, out
+
+
+def structure_config(cfg: Mapping[str, Any]) -> Tuple[str, Any]:
+    """``(learner name, validated options)`` of the ``structure`` group (the first search candidate)."""
+    name, cands = structure_candidates(cfg)
+    return name, cands[0][1]
 
 
 def weights_config(cfg: Mapping[str, Any]):
@@ -90,9 +114,43 @@ def network_metrics(spn: torch.nn.Module) -> dict[str, int]:
             "sum_weights": sum_weights, "parameters": sum_weights + leaf_entries}
 
 
+def _fit(name: str, conf: Any, cfg: Mapping[str, Any], levels: dict, labels: dict, pre: Preprocess, writer: Any) -> dict:
+    """Structure + weights of one candidate: the network, how to save it and the timings."""
+    from spn_torch.learning import train_weights
+    from spn_torch.structure import learn_structure
+
+    seed = int(cfg.get("seed", 0))
+    progress = bool(cfg.get("progress", False))
+    wcfg = weights_config(cfg)
+    dtype = torch.float64 if cfg["model"].get("dtype", "float32") == "float64" else torch.float32
+    t0 = time.perf_counter()
+    result = learn_structure(name, levels["train"].numpy(), num_categories=[pre.num_levels] * CLASS_VAR,
+                             labels=labels["train"], num_classes=NUM_CLASSES, config=conf, seed=seed,
+                             progress=progress, image_shape=IMAGE_SHAPE)
+    out: dict = {"result": result, "structure_seconds": time.perf_counter() - t0}
+    t0 = time.perf_counter()
+    if result.network is not None:
+        spn, comp = result.network.to(dtype), None
+    else:
+        comp = compile_graph(result.graph, dtype, class_var=CLASS_VAR)
+        spn = comp.spn
+    out["compile_seconds"] = time.perf_counter() - t0
+    train_x = rows_of(levels["train"], labels["train"])
+    val_x = rows_of(levels["valid"], labels["valid"]) if len(labels["valid"]) else None
+    t0 = time.perf_counter()
+    spn, history = train_weights(spn, train_x, CLASS_VAR, NUM_CLASSES, wcfg, x_val=val_x, writer=writer, progress=progress)
+    out.update(spn=spn, comp=comp, history=history, weights=wcfg, weight_seconds=time.perf_counter() - t0)
+    best = history.best_epoch
+    out["val_acc"], out["val_cll"] = history.val_acc[best], history.val_cll[best]
+    return out
+
+
 def train_spn(cfg: Mapping[str, Any], levels: dict[str, torch.Tensor], labels: dict[str, np.ndarray],
               pre: Preprocess, writer: Any, metrics: dict) -> Tuple[SPNPolicy, Callable[[Path], Path]]:
     """Structure + weights for an SPN policy; fills ``metrics``.
+
+    With ``structure.search`` every candidate is trained and the one with the best validation
+    accuracy (ties: validation CLL) is kept; ``metrics["structure_search"]`` lists them all.
 
     Args:
         levels / labels: ``train`` (possibly augmented) and ``valid`` preprocessed frames
@@ -101,34 +159,28 @@ def train_spn(cfg: Mapping[str, Any], levels: dict[str, torch.Tensor], labels: d
         the policy and a function writing the trained network to a path (``structure.json``:
         the node graph with the trained weights, or a tensorized network's file + weights).
     """
-    from spn_torch.learning import train_weights
-    from spn_torch.structure import learn_structure
-
-    seed = int(cfg.get("seed", 0))
-    progress = bool(cfg.get("progress", False))
-    name, conf = structure_config(cfg)
-    wcfg = weights_config(cfg)
-    dtype = torch.float64 if cfg["model"].get("dtype", "float32") == "float64" else torch.float32
-    t0 = time.perf_counter()
-    result = learn_structure(name, levels["train"].numpy(), num_categories=[pre.num_levels] * CLASS_VAR,
-                             labels=labels["train"], num_classes=NUM_CLASSES, config=conf, seed=seed,
-                             progress=progress, image_shape=IMAGE_SHAPE)
-    metrics["structure_seconds"] = time.perf_counter() - t0
+    name, cands = structure_candidates(cfg)
+    if len(cands) > 1 and not len(labels["valid"]):
+        raise ConfigError("structure.search needs a validation split (data.validation_fraction > 0)")
+    best, tried = None, []
+    for overrides, conf in cands:
+        fit = _fit(name, conf, cfg, levels, labels, pre, writer if len(cands) == 1 else None)
+        stats = fit["result"].stats
+        tried.append({"overrides": overrides, "val_acc": fit["val_acc"], "val_cll": fit["val_cll"],
+                      "sum_nodes": network_metrics(fit["spn"])["sum_nodes"], "nodes": int(stats.get("nodes", 0)),
+                      "seconds": fit["structure_seconds"] + fit["weight_seconds"]})
+        if best is None or (fit["val_acc"], fit["val_cll"]) > (best["val_acc"], best["val_cll"]):
+            best = fit
+            best["overrides"] = overrides
+    if len(cands) > 1:
+        metrics["structure_search"] = tried
+        metrics["structure_search_best"] = best["overrides"]
+        metrics["search_seconds"] = sum(t["seconds"] for t in tried)
+    spn, result, comp, wcfg = best["spn"], best["result"], best["comp"], best["weights"]
+    for key in ("structure_seconds", "compile_seconds", "weight_seconds"):
+        metrics[key] = best[key]  # of the kept candidate
     metrics["structure"] = dict(result.stats)
-    t0 = time.perf_counter()
-    if result.network is not None:
-        spn = result.network.to(dtype)
-        comp = None
-    else:
-        comp = compile_graph(result.graph, dtype, class_var=CLASS_VAR)
-        spn = comp.spn
-    metrics["compile_seconds"] = time.perf_counter() - t0
-    train_x = rows_of(levels["train"], labels["train"])
-    val_x = rows_of(levels["valid"], labels["valid"]) if len(labels["valid"]) else None
-    t0 = time.perf_counter()
-    spn, history = train_weights(spn, train_x, CLASS_VAR, NUM_CLASSES, wcfg, x_val=val_x, writer=writer, progress=progress)
-    metrics["weight_seconds"] = time.perf_counter() - t0
-    metrics["weight_history"] = history.to_dict()
+    metrics["weight_history"] = best["history"].to_dict()
     metrics["nodes"] = int(result.stats.get("nodes", 0))
     metrics.update(network_metrics(spn))
     meta = policy_metadata(pre, "spn", dict(cfg), structure=name, weights=wcfg.method)

@@ -84,28 +84,35 @@ class PixelCategoricalLayer(nn.Module):
         ``(batch, H, W) -> (batch, out_height, out_width, K)``, equal to
         ``product(self(levels, missing, mode, log_probs))``.
 
-        Each pixel becomes a one-hot over ``levels + 1`` slots (the last one: missing), each
-        patch a ``(patch_h * patch_w * (levels + 1))`` vector, and one batched matmul per
-        patch against the patch's leaf table gives the product's log-values; the
+        Level 0 of every pixel is the base: each patch adds its pixels' level-0 log-probabilities
+        (a constant ``(patches, K)``) plus, through one batched matmul per patch, the change
+        ``log p(v) - log p(0)`` of each pixel's actual value ``v`` (one-hot over the levels
+        ``1 .. L-1`` and, when ``missing`` is given, the missing slot: 0 or in ``Mode.MAX`` the
+        leaf's maximum). For binary pixels the one-hot is the pixel itself. The
         ``(batch, H, W, K)`` leaf tensor is never built (several times less memory traffic).
-        With a precomputed flat ``table`` (:meth:`patch_table` of ``mode`` as
-        ``(rows, K)``) and its ``rows`` (:meth:`patch_rows`), as a frozen network keeps them, the
-        products are gathered from it instead: fewer operations for small batches.
+        With a precomputed flat ``table`` (:meth:`patch_table` of ``mode`` as ``(rows, K)``)
+        and its ``rows`` (:meth:`patch_rows`), as a frozen network keeps them, the products are
+        gathered from it instead: fewer operations for small batches.
         """
         batch = levels.shape[0]
         torch._assert(product.height == self.height and product.width == self.width
                       and product.channels == self.components, "the product does not read these leaves")
-        slots = self.levels + 1
         codes = levels if missing is None else torch.where(missing, torch.full_like(levels, self.levels), levels)
         if table is not None and rows is not None:  # row (patch, offset, slot) of the table; padding rows are 0
             per_patch = _patches(codes.unsqueeze(-1), product).reshape(batch, -1)
             picked = table.index_select(0, (per_patch + rows).reshape(-1))
             out = picked.view(batch, product.out_height * product.out_width, product.patch_h * product.patch_w, -1).sum(2)
             return out.reshape(batch, product.out_height, product.out_width, self.components)
-        onehot = torch.nn.functional.one_hot(codes, slots).to(log_probs.dtype)
-        table = self.patch_table(log_probs, mode, product)
-        onehot = _patches(onehot, product).reshape(batch, -1, product.patch_h * product.patch_w * slots)
-        out = torch.einsum("bnq,nqk->bnk", onehot, table)
+        full = self.patch_table(log_probs, mode, product)  # (patches, P, levels + 1, K)
+        base = full[:, :, 0]
+        slots = self.levels if missing is not None else self.levels - 1
+        deltas = (full[:, :, 1 : 1 + slots] - base.unsqueeze(2)).reshape(full.shape[0], -1, self.components)
+        if slots == 1 and missing is None:
+            feats = codes.unsqueeze(-1).to(log_probs.dtype)
+        else:
+            feats = torch.nn.functional.one_hot(codes, self.levels + 1)[..., 1 : 1 + slots].to(log_probs.dtype)
+        feats = _patches(feats, product).reshape(batch, full.shape[0], -1)
+        out = torch.einsum("bnq,nqk->bnk", feats, deltas) + base.sum(1)
         return out.reshape(batch, product.out_height, product.out_width, self.components)
 
     def patch_rows(self, product: PatchProductLayer) -> Tensor:
@@ -114,8 +121,9 @@ class PixelCategoricalLayer(nn.Module):
         return torch.arange(n, device=self.row_offset.device) * (self.levels + 1)
 
     def patch_table(self, log_probs: Tensor, mode: Mode, product: PatchProductLayer) -> Tensor:
-        """``(num_patches, patch_h * patch_w * (levels + 1), K)``: every pixel's table plus its
-        missing slot (0, or the maximum in ``Mode.MAX``), channels permuted like ``product``."""
+        """``(num_patches, patch_h * patch_w, levels + 1, K)``: every pixel's table plus its
+        missing slot (0, or the maximum in ``Mode.MAX``), channels permuted like ``product``,
+        all-zero rows for padding pixels."""
         if mode == Mode.MAX:
             miss = log_probs.amax(dim=2, keepdim=True)
         else:
@@ -127,7 +135,8 @@ class PixelCategoricalLayer(nn.Module):
             perm = product.permutation[rows][:, cols]  # (H, W, K)
             table = table.gather(3, perm.unsqueeze(2).expand(-1, -1, self.levels + 1, -1))
         table = _patches(table.unsqueeze(0), product)[0]
-        return table.reshape(product.out_height * product.out_width, -1, self.components)
+        return table.reshape(product.out_height * product.out_width, product.patch_h * product.patch_w,
+                             self.levels + 1, self.components)
 
 
 def _patches(x: Tensor, product: PatchProductLayer) -> Tensor:

@@ -49,8 +49,9 @@ class RegionSumLayer(nn.Module):
         return torch.log_softmax(self.logits, dim=-1)
 
     def linear_weights(self, log_weights: Tensor) -> Tensor:
-        """The weights as the ``SUM`` pass multiplies them: ``(in, out)`` shared, ``(h, w, out, in)`` per region."""
-        w = torch.exp(log_weights)
+        """The weights as the ``SUM`` pass multiplies them: ``(in, out)`` shared, ``(h, w, out, in)`` per
+        region, floored at 1e-30 (so ``exp(x - m) @ w`` >= 1e-30: the largest child gives 1)."""
+        w = torch.exp(log_weights).clamp_min(1e-30)
         return w.t().contiguous() if self.shared else w
 
     def forward(self, x: Tensor, mode: Mode, log_weights: Tensor, weights: Optional[Tensor] = None) -> Tensor:
@@ -69,9 +70,7 @@ class RegionSumLayer(nn.Module):
                 y = torch.matmul(e, w)
             else:  # one batched matmul per region (einsum puts the regions in the batch dimension)
                 y = torch.einsum("bhwi,hwoi->bhwo", e, w)
-            # y >= (largest weight) * 1 > 0 unless weights underflow; the tiny floor keeps log finite
-            tiny = 1e-300 if y.dtype == torch.float64 else 1e-38
-            return torch.log(y + tiny) + m
+            return torch.log(y) + m  # y >= 1e-30 (floored weights), so the log stays finite
         return reduce_last(x.unsqueeze(-2) + log_weights, mode)
 
     def selected_log_weights(self, chosen: Tensor, log_weights: Tensor) -> Tensor:

@@ -82,6 +82,9 @@ class WeightLearningConfig:
             every update on the full network.
         hybrid: weight lambda of a generative term in the discriminative objective of tensorized
             networks: ``log P(y | x) + lambda * log P(x, y) / num_vars`` (0: purely discriminative).
+        monitor_rows: the per-epoch training metrics (history, TensorBoard, progress bar) are
+            measured on the first ``monitor_rows`` training rows (0: all rows); validation
+            always uses every validation row.
     """
 
     method: str = "g"
@@ -100,6 +103,7 @@ class WeightLearningConfig:
     seed: int = 0
     reduce: bool = True
     hybrid: float = 0.0
+    monitor_rows: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", parse_method(self.method))
@@ -123,6 +127,7 @@ class WeightLearningConfig:
         _check(isinstance(self.reduce, bool), "reduce", self.reduce, "a bool")
         _check(_int(self.seed), "seed", self.seed, "an integer")
         _check(_finite(self.hybrid) and self.hybrid >= 0, "hybrid", self.hybrid, "a finite number >= 0")
+        _check(_int(self.monitor_rows) and self.monitor_rows >= 0, "monitor_rows", self.monitor_rows, "an integer >= 0")
 
     @property
     def discriminative(self) -> bool:

@@ -6,10 +6,13 @@ method is autograd of one batched objective plus an optimizer step on all logits
 * ``d``: mean log P(y | x) (+ ``hybrid`` * mean log P(x, y) / num_vars, a generative term
   that keeps log P(x) meaningful for out-of-distribution detection);
 * ``g``: mean log P(x, y) / num_vars;
-* ``hd``: the max-product counterpart of ``d``, mean [log M(x, y) - log M(x)] with M the
-  max-product value and M(x) = max_c M(x, c) (gradients flow along the MPE trees only: the
-  derivative of a max is the indicator of its arg-max child, so the gradient of a log-weight
-  is its MPE edge count minus the expected count under the softmax);
+* ``hd``: the max-product counterpart of ``d``: mean [log M(x, y) - log sum_c M(x, c)] with
+  M(x, c) the max-product value of class c (gradients flow along each class's MPE tree only:
+  the derivative of a max is the indicator of its arg-max child). The paper's
+  ``log M(x, y) - log max_c M(x, c)`` is 0 for every row as soon as all classes tie, and on
+  a network whose classes share their lower layers gradient ascent finds exactly that (the
+  measured accuracy stayed at the majority class); normalizing over the classes removes the
+  degenerate optimum;
 * ``hg``: mean log M(x, y) / num_vars.
 
 ``em`` is hard (Viterbi) EM: the E-step counts, over an epoch, how often each leaf category,
@@ -71,20 +74,27 @@ class TensorizedModel:
 
     @torch.no_grad()
     def evaluate(self, data: Data) -> Dict[str, float]:
+        """LL from the sum-product joint; CLL and accuracy from the class scores the network
+        classifies with (max-product ones with ``net.max_classes``)."""
         levels, y = data
         ll = cll = 0.0
         correct = 0
         for start in range(0, levels.shape[0], EVAL_BATCH):
             yb = y[start : start + EVAL_BATCH]
-            joint = self.joint(levels[start : start + EVAL_BATCH], Mode.SUM)
-            picked = joint.gather(1, yb.unsqueeze(1)).squeeze(1)
-            ll += float(picked.sum())
-            cll += float((picked - torch.logsumexp(joint, dim=1)).sum())
-            correct += int((joint.argmax(dim=1) == yb).sum())
+            lb = levels[start : start + EVAL_BATCH]
+            joint = self.joint(lb, Mode.SUM)
+            ll += float(joint.gather(1, yb.unsqueeze(1)).sum())
+            scores = self.joint(lb, Mode.MAX) if self.net.max_classes else joint
+            cll += float((scores.gather(1, yb.unsqueeze(1)).squeeze(1) - torch.logsumexp(scores, dim=1)).sum())
+            correct += int((scores.argmax(dim=1) == yb).sum())
         n = max(int(levels.shape[0]), 1)
         return {"ll": ll / n, "cll": cll / n, "acc": correct / n, "n": int(levels.shape[0])}
 
     def make_learner(self, config: WeightLearningConfig) -> WeightLearner:
+        """The learner of ``config.method``; the hard gradient methods also make the network classify
+        by its max-product class scores (what they train; the sum-product posterior does not
+        follow them: it stayed at the majority class in the measurements)."""
+        self.net.max_classes = config.method in ("hd", "hg")
         if config.method == "em":
             return TensorizedHardEM(self, config)
         if config.method in ("d", "g", "hd", "hg"):
@@ -104,8 +114,7 @@ def batch_objective(model: TensorizedModel, batch: Data, method: str, hybrid: fl
     scale = 1.0 / model.net.num_vars
     if method in ("g", "hg"):
         return picked * scale
-    total = joint.max(dim=1).values if mode == Mode.MAX else torch.logsumexp(joint, dim=1)
-    obj = picked - total
+    obj = picked - torch.logsumexp(joint, dim=1)
     if hybrid > 0:
         obj = obj + hybrid * scale * picked
     return obj

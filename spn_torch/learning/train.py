@@ -35,6 +35,17 @@ def make_model(spn: Network, class_var: int, num_classes: int, config: WeightLea
     return FullModel(spn, class_var, num_classes)
 
 
+def _head(data: Any, n: int) -> Any:
+    """The first ``n`` rows of a prepared data set (a tensor or a tuple of tensors; 0: all of it)."""
+    if n <= 0:
+        return data
+    if isinstance(data, Tensor):
+        return data[:n]
+    if isinstance(data, tuple) and all(isinstance(t, Tensor) for t in data):
+        return tuple(t[:n] for t in data)
+    return data
+
+
 def _as_config(config: Any) -> WeightLearningConfig:
     if isinstance(config, WeightLearningConfig):
         return config
@@ -95,8 +106,10 @@ def train_weights(
     val_data = model.prepare(x_val) if x_val is not None else None
     history.setup_seconds = time.perf_counter() - setup
 
+    monitor = _head(train_data, cfg.monitor_rows)
+
     def measure(epoch: int, seconds: float) -> dict:
-        train = model.evaluate(train_data)
+        train = model.evaluate(monitor)
         val = model.evaluate(val_data) if val_data is not None else None
         rec = history.append(epoch, train, val, seconds, cfg.lr)
         log_epoch(writer, model.net, rec)

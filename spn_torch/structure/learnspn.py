@@ -72,7 +72,13 @@ class LearnSPNConfig:
         kmeans_max_iter: Lloyd iterations per restart.
         dbscan_eps: DBSCAN radius on the RMS distance per variable of values scaled to [0, 1]
             (Euclidean distance / sqrt(scope size)), so it means the same at every scope size.
+            None: chosen from the data at every node, see ``dbscan_quantiles``.
         dbscan_min_samples: DBSCAN core-point neighbourhood size.
+        dbscan_quantiles: with ``dbscan_eps`` None, the candidate radii are these quantiles of the
+            node's k-distances (distance of each instance to its ``dbscan_min_samples``-th
+            nearest neighbour), tried from the first; the first radius that gives two or more
+            clusters of at least ``dbscan_min_samples`` instances splits the node (noise points
+            join their nearest cluster), none: a factorized product.
         gtest_block: maximal contingency cells counted at once (memory bound of the G-tests).
         gtest_dtype: "float32" (fast, exact counts below 2**24) or "float64".
         class_split: split the root on the class variable (``class_var`` of :func:`learn_spn`):
@@ -91,8 +97,9 @@ class LearnSPNConfig:
     kmeans_clusters: int = 2
     kmeans_n_init: int = 2
     kmeans_max_iter: int = 100
-    dbscan_eps: float = 0.2
+    dbscan_eps: Optional[float] = 0.2
     dbscan_min_samples: int = 5
+    dbscan_quantiles: Any = (0.5, 0.3, 0.15)
     gtest_block: int = 1 << 24
     gtest_dtype: str = "float32"
     class_split: bool = False
@@ -113,8 +120,12 @@ class LearnSPNConfig:
             raise ValueError(f"LearnSPNConfig.kmeans_clusters must be >= 2, got {self.kmeans_clusters}")
         if self.kmeans_n_init < 1 or self.kmeans_max_iter < 1:
             raise ValueError("LearnSPNConfig.kmeans_n_init and kmeans_max_iter must be >= 1")
-        if not self.dbscan_eps > 0.0:
-            raise ValueError(f"LearnSPNConfig.dbscan_eps must be > 0, got {self.dbscan_eps}")
+        if self.dbscan_eps is not None and not self.dbscan_eps > 0.0:
+            raise ValueError(f"LearnSPNConfig.dbscan_eps must be > 0 or None (from the data), got {self.dbscan_eps}")
+        q = self.dbscan_quantiles
+        if not (isinstance(q, (list, tuple)) and len(q) >= 1 and all(isinstance(v, (int, float)) and 0 < v <= 1 for v in q)):
+            raise ValueError(f"LearnSPNConfig.dbscan_quantiles must be a non-empty list of numbers in (0, 1], got {q!r}")
+        object.__setattr__(self, "dbscan_quantiles", tuple(float(v) for v in q))
         if self.dbscan_min_samples < 1:
             raise ValueError(f"LearnSPNConfig.dbscan_min_samples must be >= 1, got {self.dbscan_min_samples}")
         if self.gtest_block < 1:
@@ -160,8 +171,7 @@ def _cluster(xs: np.ndarray, scale: np.ndarray, cfg: LearnSPNConfig, seed: int) 
                         random_state=seed)
             labels = km.fit_predict(z)
     else:
-        eps = cfg.dbscan_eps * np.sqrt(z.shape[1])
-        labels = DBSCAN(eps=eps, min_samples=cfg.dbscan_min_samples).fit_predict(z)
+        labels = _dbscan(z, cfg)
         core = labels >= 0
         if not core.any():
             return np.zeros(n, dtype=np.int64)
@@ -171,6 +181,31 @@ def _cluster(xs: np.ndarray, scale: np.ndarray, cfg: LearnSPNConfig, seed: int) 
             labels[noise] = labels[core][d.argmin(1).numpy()]
     _, labels = np.unique(labels, return_inverse=True)
     return labels.astype(np.int64)
+
+
+def k_distances(z: np.ndarray, k: int) -> np.ndarray:
+    """``(n,)`` Euclidean distance of every row of ``z (n, s)`` to its ``k``-th nearest other row."""
+    d = torch.cdist(torch.from_numpy(z), torch.from_numpy(z))
+    k = min(k, z.shape[0] - 1)
+    return torch.kthvalue(d, k + 1, dim=1).values.numpy()  # the 1st smallest is the row itself (0)
+
+
+def _dbscan(z: np.ndarray, cfg: LearnSPNConfig) -> np.ndarray:
+    """DBSCAN labels (-1: noise) with the configured radius, or with the first data-driven radius
+    (a quantile of the k-distances) that yields two or more clusters of ``min_samples`` rows."""
+    if cfg.dbscan_eps is not None:
+        return DBSCAN(eps=cfg.dbscan_eps * np.sqrt(z.shape[1]), min_samples=cfg.dbscan_min_samples).fit_predict(z)
+    kd = k_distances(z, cfg.dbscan_min_samples)
+    labels = np.full(z.shape[0], -1, dtype=np.int64)
+    for q in cfg.dbscan_quantiles:
+        eps = float(np.quantile(kd, q))
+        if eps <= 0:
+            continue
+        labels = DBSCAN(eps=eps, min_samples=cfg.dbscan_min_samples).fit_predict(z)
+        sizes = np.bincount(labels[labels >= 0]) if (labels >= 0).any() else np.zeros(0, dtype=np.int64)
+        if int((sizes >= cfg.dbscan_min_samples).sum()) >= 2:
+            return labels
+    return np.zeros(z.shape[0], dtype=np.int64)  # no radius splits: one cluster
 
 
 @contextmanager

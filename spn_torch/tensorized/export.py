@@ -23,6 +23,8 @@ key                           shape / dtype          meaning
 ``stage{i}_log_weights``      (K_out, K_in) or       log sum weights, shared or per region
                               (h', w', K_out, K_in)  (h', w' the stage's output grid)
 ``log_prior``                 (C,) float             log P(y)
+``class_scores``              () str                 ``"sum"``: classify by log P(x, y); ``"max"``:
+                                                     by the max-product values (hard-GD training)
 ``structure_config``          () str                 the structure options (JSON)
 ============================  =====================  =========================================
 
@@ -71,6 +73,7 @@ def tensorized_arrays(net: TensorizedSPN) -> Dict[str, np.ndarray]:
         "leaf_log_probs": arr(params[0]),
         "log_prior": arr(params[-1]),
         "structure_config": np.array(net.config_json),
+        "class_scores": np.array("max" if net.max_classes else "sum"),
     }
     for i, stage in enumerate(net.stages):
         p = stage.product
@@ -109,7 +112,9 @@ def tensorized_from_arrays(arrays: Dict[str, np.ndarray], dtype: torch.dtype = t
         stages.append(ConvStage(product, region_sum))
     root = ClassRootLayer(c, torch.as_tensor(get("log_prior"), dtype=dtype))
     config = str(arrays["structure_config"]) if "structure_config" in arrays else "{}"
-    return TensorizedSPN(leaf, stages, root, config)
+    net = TensorizedSPN(leaf, stages, root, config)
+    net.max_classes = str(arrays["class_scores"]) == "max" if "class_scores" in arrays else False
+    return net
 
 
 def save_tensorized(net: TensorizedSPN, path: str | Path) -> Path:

@@ -91,6 +91,9 @@ class TensorizedSPN(nn.Module):
         self.categorical = LeafVariables(torch.cat([pixel_var, torch.full((self.num_classes,), self.class_var)]))
         self.gaussian = LeafVariables(torch.zeros(0, dtype=torch.long))
         self.log_zero: float = LOG_ZERO
+        # classification by max-product class scores log max_h P(x, y, h) (networks trained by the
+        # hard gradient methods) instead of log P(x, y); log P(x) and every other query stay exact
+        self.max_classes: bool = False
         self.frozen: bool = False
         self.frozen_params: List[Tensor] = []
         self.frozen_linear: List[Tensor] = []  # [stage-0 patch table, its rows, linear weights of every stage]
@@ -199,6 +202,11 @@ class TensorizedSPN(nn.Module):
         cv, _ = self.class_values(levels, missing, mode, params)
         return cv + params[-1]
 
+    def class_scores_from_levels(self, levels: Tensor, missing: Optional[Tensor]) -> Tensor:
+        """The class scores ``(batch, C)`` the network classifies with: log P(x, y) or, with
+        :attr:`max_classes`, the max-product value log max_h P(x, y, h)."""
+        return self.joint_from_levels(levels, missing, Mode.MAX if self.max_classes else Mode.SUM)
+
     def _root(self, x: Tensor, missing: Optional[Tensor], mode: Mode) -> Tensor:
         levels, pmiss, labels, lmiss = self.split_rows(x, missing)
         params = self.log_params()
@@ -217,11 +225,12 @@ class TensorizedSPN(nn.Module):
 
     @torch.jit.export
     def class_log_joint(self, x: Tensor, class_var: int, num_classes: int, missing: Optional[Tensor] = None) -> Tensor:
-        """log S(x, Y = y) for every class, ``(batch, num_vars) -> (batch, num_classes)`` (class column ignored)."""
+        """log S(x, Y = y) for every class, ``(batch, num_vars) -> (batch, num_classes)`` (class column
+        ignored); with :attr:`max_classes` the max-product class scores instead."""
         torch._assert(class_var == self.class_var and num_classes == self.num_classes,
                       "class_var/num_classes do not match the network")
         levels, pmiss, _, _ = self.split_rows(self._without_class(x), self._without_class_mask(x, missing))
-        return self.joint_from_levels(levels, pmiss, Mode.SUM)
+        return self.class_scores_from_levels(levels, pmiss)
 
     @torch.jit.export
     def class_log_posterior(self, x: Tensor, class_var: int, num_classes: int, missing: Optional[Tensor] = None) -> Tensor:
