@@ -201,3 +201,23 @@ def test_class_split_needs_the_class_column() -> None:
         learn_spn(x, [2, 2, 2], LearnSPNConfig(class_split=True))
     with pytest.raises(StructureInputError, match="single class"):
         learn_spn(np.c_[x[:, :2], np.zeros(40, int)], [2, 2, 2], LearnSPNConfig(class_split=True), class_var=2)
+
+
+def test_dbscan_radius_from_the_data_splits_clustered_instances() -> None:
+    from spn_torch.structure.learnspn import _cluster, _dbscan, k_distances
+
+    rng = np.random.default_rng(4)
+    z = np.concatenate([rng.normal(0.0, 0.05, (60, 8)), rng.normal(1.0, 0.05, (40, 8))])
+    kd = k_distances(z, 5)
+    assert kd.shape == (100,) and float(kd.max()) < 0.5  # neighbours lie within a cluster
+    cfg = LearnSPNConfig(clustering="dbscan", dbscan_eps=None)
+    core = _dbscan(z, cfg)
+    assert len(set(core[core >= 0].tolist())) == 2  # the first quantile radius already splits
+    labels = _cluster(z, np.ones(8), cfg, 0)  # noise points join their nearest cluster
+    assert sorted(np.bincount(labels).tolist()) == [40, 60]
+    assert len(set(labels[:60].tolist())) == 1 and len(set(labels[60:].tolist())) == 1
+    # one blob: no radius splits it -> a single cluster
+    blob = rng.normal(0.0, 0.05, (80, 8))
+    assert (_dbscan(blob, LearnSPNConfig(clustering="dbscan", dbscan_eps=None)) == 0).all()
+    with pytest.raises(ValueError, match="dbscan_quantiles"):
+        LearnSPNConfig(dbscan_eps=None, dbscan_quantiles=[0.0])

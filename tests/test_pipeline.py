@@ -204,3 +204,18 @@ def test_bad_convspn_options_fail_before_any_data(tmp_path) -> None:
     cfg = compose_cfg(TINY_CONV + ["structure.components=0"])
     with pytest.raises(ConfigError, match="'components'"):
         run(cfg, tmp_path)
+
+
+def test_structure_search_keeps_the_best_validation_candidate(tmp_path) -> None:
+    rest = [o for o in TINY if not o.startswith("weights")]
+    cfg = compose_cfg(rest + ["data.n_train=90", "weights=s", "tensorboard=false",
+                              "+structure.search={min_instances:[30,1000]}"])
+    metrics = run(cfg, tmp_path)
+    tried = metrics["structure_search"]
+    assert [t["overrides"]["min_instances"] for t in tried] == [30, 1000]
+    best = max(tried, key=lambda t: (t["val_acc"], t["val_cll"]))
+    assert metrics["structure_search_best"] == best["overrides"]
+    assert metrics["sum_nodes"] == best["sum_nodes"]
+    bad = compose_cfg(TINY + ["+structure.search={bogus:[1]}"])
+    with pytest.raises(ConfigError, match=r"structure.search: unknown field\(s\) \['bogus'\]"):
+        run(bad, tmp_path / "bad")
