@@ -229,3 +229,20 @@ def test_sensitivity_map_matches_brute_force():
     slow, y2 = sensitivity_bruteforce(net, pixels, H * W, C)
     assert y == y2
     assert torch.allclose(fast.double(), slow.double(), atol=1e-5)
+
+
+def test_frozen_network_answers_the_same():
+    """freeze() keeps the normalized parameters, the first stage's patch table and, for few levels,
+    the first stage's sums of every patch configuration; every query must agree with the live network."""
+    for name in sorted(CONFIGS):
+        for levels_n in (2, 3):
+            live = tiny(name, seed=13, levels=levels_n)
+            frozen = tiny(name, seed=13, levels=levels_n).freeze()
+            assert len(frozen.frozen_lookup) == 3  # 2 ** 4, 3 ** 6 configurations at most
+            levels = torch.randint(0, levels_n, (7, H, W))
+            missing = torch.rand(7, H, W) < 0.3
+            for m in (None, missing):
+                for mode in (Mode.SUM, Mode.MAX):
+                    assert torch.allclose(frozen.joint_from_levels(levels, m, mode), live.joint_from_levels(levels, m, mode), atol=1e-10)
+            scripted = torch.jit.script(frozen)
+            assert torch.allclose(scripted.joint_from_levels(levels, None, Mode.SUM), live.joint_from_levels(levels, None, Mode.SUM), atol=1e-10)

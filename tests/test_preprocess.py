@@ -145,3 +145,17 @@ def test_resize_frame():
     assert out.shape == (45, 80, 3) and np.array_equal(out, cv2.resize(img, (80, 45)))
     with pytest.raises(ValueError, match="BGR image"):
         resize_frame(img[..., 0])
+
+
+@pytest.mark.parametrize("legacy", [False, True])
+def test_binarize_module_equals_the_reference_chain(legacy: bool) -> None:
+    """Preprocess('binarize') runs a matmul formulation; it must equal to_gray -> blur -> Otsu bit for bit."""
+    rng = np.random.default_rng(11)
+    frames = np.concatenate([rng.integers(0, 256, (40, 45, 80, 3)), np.zeros((2, 45, 80, 3)),
+                             np.full((2, 45, 80, 3), 255), rng.integers(100, 103, (4, 45, 80, 3))]).astype(np.uint8)
+    x = torch.from_numpy(frames)
+    blurred = gaussian_blur5(to_gray(x, legacy))
+    expected = (blurred > otsu_threshold(blurred).view(-1, 1, 1)).to(torch.int64).reshape(len(frames), -1)
+    pre = Preprocess("binarize", legacy_gray=legacy)
+    assert torch.equal(pre(x), expected)
+    assert torch.equal(torch.jit.script(pre)(x), expected)

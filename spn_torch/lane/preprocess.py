@@ -123,6 +123,20 @@ def equalize_hist(gray: torch.Tensor) -> torch.Tensor:
     return mapped.reshape(gray.shape)
 
 
+def reflect101_blur_matrix(n: int) -> torch.Tensor:
+    """``(n, n)`` float32 matrix ``A`` with ``A @ v`` = the 1-D ``[1, 4, 6, 4, 1]`` filter of ``v``
+    (unnormalized) under ``BORDER_REFLECT_101``; ``A_h @ gray @ A_w^T`` is the 5x5 blur times 256."""
+    taps = (1.0, 4.0, 6.0, 4.0, 1.0)
+    a = torch.zeros(n, n, dtype=torch.float32)
+    for i in range(n):  # built once per module; n <= 80
+        for off, w in zip(range(-2, 3), taps):
+            j = abs(i + off)
+            if j >= n:
+                j = 2 * (n - 1) - j
+            a[i, j] += w
+    return a
+
+
 class Preprocess(nn.Module):
     """Frames -> discrete levels.
 
@@ -149,22 +163,51 @@ class Preprocess(nn.Module):
         self.equalize = equalize
         self.num_levels = num_levels(method)
         self.legacy_gray = legacy_gray
+        # the binarize path in few tensor ops (float32 is exact: every sum is an integer < 2**24)
+        weights = (1868.0, 9617.0, 4899.0, 2.0 ** -14, 0.5) if legacy_gray else (3735.0, 19235.0, 9798.0, 2.0 ** -15, 0.5)
+        self.register_buffer("gray_weights", torch.tensor(weights[:3], dtype=torch.float32), persistent=False)
+        self.gray_scale: float = weights[3]
+        self.register_buffer("blur_rows", reflect101_blur_matrix(FRAME_SHAPE[0]), persistent=False)
+        self.register_buffer("blur_cols_t", reflect101_blur_matrix(FRAME_SHAPE[1]).t().contiguous(), persistent=False)
+        self.register_buffer("hist_levels", torch.arange(256, dtype=torch.float64), persistent=False)
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
         if frames.dtype != torch.uint8:
             raise ValueError("Preprocess expects a uint8 tensor of frames (batch, 45, 80, 3)")
         if frames.dim() != 4 or frames.shape[1] != 45 or frames.shape[2] != 80 or frames.shape[3] != 3:
             raise ValueError("Preprocess expects frames of shape (batch, 45, 80, 3) in BGR order")
-        gray = to_gray(frames, self.legacy_gray)
         if self.kind == "binarize":
-            blurred = gaussian_blur5(gray)
-            t = otsu_threshold(blurred)
-            out = (blurred > t.view(-1, 1, 1)).to(torch.int64)
-        else:
-            if self.equalize:
-                gray = equalize_hist(gray)
-            out = gray >> (8 - self.bits)
-        return out.reshape(frames.shape[0], 3600)
+            return self._binarize(frames)
+        gray = to_gray(frames, self.legacy_gray)
+        if self.equalize:
+            gray = equalize_hist(gray)
+        return (gray >> (8 - self.bits)).reshape(frames.shape[0], 3600)
+
+    def _binarize(self, frames: torch.Tensor) -> torch.Tensor:
+        """:func:`to_gray` -> :func:`gaussian_blur5` -> :func:`otsu_threshold` -> ``>``, bit-exact with
+        them (tests/test_preprocess.py) in a third of their tensor operations: grayscale and blur as
+        float32 matmuls of integers (exact), ``floor(v * 2**-k + 0.5)`` for the rounding shifts,
+        the histogram by ``scatter_add`` and Otsu's variance in float64 as :func:`otsu_threshold`."""
+        batch = frames.shape[0]
+        x = frames.to(torch.float32)
+        gray = torch.floor(torch.matmul(x, self.gray_weights) * self.gray_scale + 0.5)
+        blurred = torch.floor(torch.matmul(torch.matmul(self.blur_rows, gray), self.blur_cols_t) * (1.0 / 256.0) + 0.5)
+        flat = blurred.reshape(batch, -1)
+        hist = torch.zeros(batch, 256, dtype=torch.float64, device=frames.device).scatter_add_(
+            1, flat.to(torch.int64), torch.ones(flat.shape, dtype=torch.float64, device=frames.device))
+        p = hist / float(flat.shape[1])
+        q1 = torch.cumsum(p, dim=1)
+        m1 = torch.cumsum(p * self.hist_levels, dim=1)
+        q2 = 1.0 - q1
+        eps = 1.1920928955078125e-07  # FLT_EPSILON, as OpenCV
+        valid = (torch.minimum(q1, q2) >= eps) & (torch.maximum(q1, q2) <= 1.0 - eps)
+        one = torch.ones_like(q1)
+        mu1 = m1 / torch.where(valid, q1, one)
+        mu2 = (m1[:, -1:] - m1) / torch.where(valid, q2, one)
+        d = mu1 - mu2
+        sigma = torch.where(valid, q1 * q2 * (d * d), torch.zeros_like(q1))
+        t = torch.argmax(sigma, dim=1).to(torch.float32)
+        return (flat > t.unsqueeze(1)).to(torch.int64)
 
     def extra_repr(self) -> str:
         return f"method={self.method!r}, num_levels={self.num_levels}"

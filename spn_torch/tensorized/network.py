@@ -28,6 +28,8 @@ from spn_torch.layers.pixel_leaf import PixelCategoricalLayer
 from spn_torch.layers.region_sum import RegionSumLayer
 from spn_torch.logspace import LOG_ZERO
 
+LOOKUP_CONFIGS: int = 4096  # a frozen network tabulates its first stage up to this many patch configurations
+
 
 class ConvStage(nn.Module):
     """One merge stage: a :class:`PatchProductLayer` followed by a :class:`RegionSumLayer`."""
@@ -61,6 +63,7 @@ class TensorizedSPN(nn.Module):
 
     frozen_params: List[Tensor]
     frozen_linear: List[Tensor]
+    frozen_lookup: List[Tensor]
 
     def __init__(self, leaf: PixelCategoricalLayer, stages: List[ConvStage], root: ClassRootLayer, config: str = "{}") -> None:
         super().__init__()
@@ -97,6 +100,7 @@ class TensorizedSPN(nn.Module):
         self.frozen: bool = False
         self.frozen_params: List[Tensor] = []
         self.frozen_linear: List[Tensor] = []  # [stage-0 patch table, its rows, linear weights of every stage]
+        self.frozen_lookup: List[Tensor] = []  # [stage-0 sums of every patch configuration, rows, level weights]
 
     # ------------------------------------------------------------------ parameters
     def log_params(self) -> List[Tensor]:
@@ -122,16 +126,39 @@ class TensorizedSPN(nn.Module):
             linear = [table.reshape(-1, self.components).contiguous(), self.leaf.patch_rows(self.stages[0].product)]
             for i, stage in enumerate(self.stages):
                 linear.append(stage.sum.linear_weights(params[i + 1]))
+            lookup = self._lookup_table(table, params[1])
         self.frozen_params = params
         self.frozen_linear = linear
+        self.frozen_lookup = lookup
         self.frozen = True
         return self
+
+    @torch.jit.unused
+    def _lookup_table(self, table: Tensor, log_weights: Tensor) -> List[Tensor]:
+        """``[values (patches * configs, K_out), first row of each patch (patches,), level weights
+        (patch_h * patch_w,)]``: the first stage's sums for every configuration of a patch's pixel
+        levels, when there are at most LOOKUP_CONFIGS of them (else ``[]``)."""
+        product = self.stages[0].product
+        size = product.patch_h * product.patch_w
+        configs = self.num_values ** size
+        if configs > LOOKUP_CONFIGS:
+            return []
+        powers = self.num_values ** torch.arange(size)
+        digits = (torch.arange(configs).unsqueeze(1) // powers) % self.num_values  # (configs, P)
+        n = table.shape[0]
+        # table: (patches, P, levels + 1, K); products of every configuration: (configs, patches, K)
+        gathered = table[:, torch.arange(size).unsqueeze(0).expand(configs, -1), digits]  # (patches, configs, P, K)
+        prods = gathered.sum(2).permute(1, 0, 2).reshape(configs, product.out_height, product.out_width, self.components)
+        sums = self.stages[0].sum(prods, Mode.SUM, log_weights)  # (configs, h, w, K_out)
+        values = sums.reshape(configs, n, -1).permute(1, 0, 2).reshape(n * configs, -1).contiguous()
+        return [values, torch.arange(n) * configs, powers]
 
     @torch.jit.unused
     def unfreeze(self) -> "TensorizedSPN":
         self.frozen = False
         self.frozen_params = []
         self.frozen_linear = []
+        self.frozen_lookup = []
         return self
 
     # ------------------------------------------------------------------ rows
@@ -176,30 +203,50 @@ class TensorizedSPN(nn.Module):
         table: Optional[Tensor] = self.frozen_linear[0] if fast else None
         rows: Optional[Tensor] = self.frozen_linear[1] if fast else None
         first = self.leaf.patch_values(levels, missing, mode, params[0], self.stages[0].product, table, rows)
-        return self._above(first, mode, params)
+        return self._above(first, mode, params, False)
 
     def class_values_from_leaves(self, leaves: Tensor, mode: Mode, params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
         """:meth:`class_values` from leaf log-values ``(batch, H, W, K)`` (any values, e.g. perturbed ones)."""
-        return self._above(self.stages[0].product(leaves), mode, params)
+        return self._above(self.stages[0].product(leaves), mode, params, False)
 
-    def _above(self, first: Tensor, mode: Mode, params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
+    def _above(self, first: Tensor, mode: Mode, params: List[Tensor], first_summed: bool) -> Tuple[Tensor, List[Tensor]]:
+        """The stages from the first stage's products ``first`` (or, ``first_summed``, its sums) up."""
         inputs: List[Tensor] = []
         x = first
         fast = self.frozen and mode == Mode.SUM
         for i, stage in enumerate(self.stages):
-            p = x if i == 0 else stage.product(x)
-            inputs.append(p)
-            weights: Optional[Tensor] = self.frozen_linear[i + 2] if fast else None
-            x = stage.sum(p, mode, params[i + 1], weights)
+            if i == 0 and first_summed:
+                inputs.append(x)
+            else:
+                p = x if i == 0 else stage.product(x)
+                inputs.append(p)
+                weights: Optional[Tensor] = self.frozen_linear[i + 2] if fast else None
+                x = stage.sum(p, mode, params[i + 1], weights)
         inputs.append(x)
         return self.top(x).reshape(x.shape[0], self.num_classes), inputs
+
+    def _first_stage_lookup(self, levels: Tensor) -> Tensor:
+        """The first stage's sums ``(batch, h, w, K_out)`` of fully observed pixels, read from the
+        frozen table of every patch configuration (:meth:`freeze`)."""
+        product = self.stages[0].product
+        batch = levels.shape[0]
+        codes = torch.nn.functional.pad(levels, (0, product.pad_w, 0, product.pad_h))
+        codes = codes.reshape(batch, product.out_height, product.patch_h, product.out_width, product.patch_w)
+        config = (codes.permute(0, 1, 3, 2, 4).reshape(batch, -1, product.patch_h * product.patch_w)
+                  * self.frozen_lookup[2]).sum(2)
+        picked = self.frozen_lookup[0].index_select(0, (config + self.frozen_lookup[1]).reshape(-1))
+        return picked.view(batch, product.out_height, product.out_width, -1)
 
     def joint_from_levels(self, levels: Tensor, missing: Optional[Tensor], mode: Mode) -> Tensor:
         """log P(x, y = c) ``(batch, C)`` from pixel levels ``(batch, H, W)`` (``missing`` summed out,
         or maxed out in ``Mode.MAX`` mode; None: all observed): the training entry point, without
-        building rows."""
+        building rows. A frozen network answers fully observed sum-product queries from its
+        first-stage table when it has one."""
         params = self.log_params()
-        cv, _ = self.class_values(levels, missing, mode, params)
+        if self.frozen and mode == Mode.SUM and missing is None and len(self.frozen_lookup) > 0:
+            cv, _ = self._above(self._first_stage_lookup(levels), mode, params, True)
+        else:
+            cv, _ = self.class_values(levels, missing, mode, params)
         return cv + params[-1]
 
     def class_scores_from_levels(self, levels: Tensor, missing: Optional[Tensor]) -> Tensor:
