@@ -38,6 +38,11 @@ RUNS = {
     "cnn_q4": ["model=cnn", "preprocess=q4"],
     "dfn_b": ["model=dfn", "preprocess=binarize"],
     "learnspn_b": ["structure=learnspn", "weights=hd", "preprocess=binarize"],
+    "learnspn_search": ["structure=learnspn_search", "weights=hd", "preprocess=binarize", "augment=none"],
+    "d_noaug": ["weights=d", "augment=none"],
+    "cnn_b_noaug": ["model=cnn", "preprocess=binarize", "augment=none"],
+    "cnn_q4_noaug": ["model=cnn", "preprocess=q4", "augment=none"],
+    "d_hybrid": ["weights=d", "weights.hybrid=1.0"],
 }
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 
