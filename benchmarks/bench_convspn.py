@@ -43,6 +43,7 @@ RUNS = {
     "cnn_b_noaug": ["model=cnn", "preprocess=binarize", "augment=none"],
     "cnn_q4_noaug": ["model=cnn", "preprocess=q4", "augment=none"],
     "d_hybrid": ["weights=d", "weights.hybrid=1.0"],
+    "d_q4": ["weights=d", "preprocess=q4"],
 }
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 

@@ -137,11 +137,10 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     metrics: dict[str, Any] = {"status": "running", "config": cfg}
 
     t0 = time.perf_counter()
+    data = load_lane_data(cfg["data"])
     try:
-        data = with_validation(load_lane_data(cfg["data"]), float(cfg["data"].get("validation_fraction", 0.0) or 0.0), seed)
+        data = with_validation(data, float(cfg["data"].get("validation_fraction", 0.0) or 0.0), seed)
     except ValueError as err:
-        if isinstance(err, ConfigError):
-            raise
         raise ConfigError(str(err)) from None
     train_frames, train_labels = augment_frames(data.train_frames, data.train_labels, aug, seed=seed)
     metrics["data_seconds"] = time.perf_counter() - t0
