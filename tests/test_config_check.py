@@ -27,7 +27,7 @@ def composed(*overrides: str) -> dict:
     (["+data.n_trian=10"], r"data: unknown field\(s\) \['n_trian'\] \(did you mean 'n_train'\?\); \S*data/synthetic\.yaml"),
     (["+model.lr=0.1"], r"model: unknown field\(s\) \['lr'\]; \S*model/spn\.yaml allows \['dtype', 'name'\]"),
     (["data=npy", "data.dir=/x", "+data.tracks=3"], r"data: unknown field\(s\) \['tracks'\]; \S*data/npy\.yaml"),
-    (["+structure.pvalu=0.1"], r"structure: unknown field\(s\) \['pvalu'\] \(did you mean 'pvalue'\?\)"),
+    (["structure=learnspn", "+structure.pvalu=0.1"], r"structure: unknown field\(s\) \['pvalu'\] \(did you mean 'pvalue'\?\)"),
     (["data.n_train=-5"], r"data\.n_train must be >= 0, got -5"),
     (["data.n_train=abc"], r"data\.n_train must be int like its default 500 in \S*synthetic\.yaml, got 'abc'"),
     (["progress=maybe"], r"progress must be bool like its default True in \S*config\.yaml, got 'maybe'"),
@@ -43,7 +43,7 @@ def test_bad_configs_are_named_before_anything_runs(overrides, message, tmp_path
 
 
 def test_documented_optional_fields_and_nulls_pass() -> None:
-    check_config(composed("+weights.patience=3", "+structure.threads=1", "model.dtype=float64"))
+    check_config(composed("weights.patience=3", "structure=learnspn", "+structure.threads=1", "model.dtype=float64"))
     check_config(composed("data=npy", "data.dir=/x", "data.n_train=null", "model=cnn", "model.epochs=1"))
     check_config(composed("experiment=table2"))
 

@@ -34,9 +34,9 @@ TOP = "top level"
 #: keys a group option accepts without listing them: a set of names, or "module:Class" whose
 #: dataclass fields are accepted ("*" = every option of the group)
 OPTIONAL: dict[str, dict[str, Any]] = {
-    "structure": {"learnspn": "spn_torch.structure:LearnSPNConfig",
-                  "learnspn_dbscan": "spn_torch.structure:LearnSPNConfig",
-                  "clusterarch": "spn_torch.structure:ClusterArchConfig"},
+    # a structure option also accepts every field of its learner's options class, looked up by
+    # the option's `name` in the learner registry (spn_torch.structure.CONFIGS), see _optional
+    "structure": {"*": {"name", "weights", "search"}},
     "weights": {"*": "spn_torch.learning:WeightLearningConfig"},
     "model": {"dfn": "spn_torch.lane.baselines:NetTrainConfig", "cnn": "spn_torch.lane.baselines:NetTrainConfig",
               "*": {"dtype"}},
@@ -59,8 +59,14 @@ def _load_yaml(path: Path) -> dict:
     return data
 
 
-def _optional(group: str, option: str | None) -> set[str]:
+def _optional(group: str, option: str | None, values: Mapping[str, Any] | None = None) -> set[str]:
     out: set[str] = set()
+    if group == "structure" and values is not None:
+        from spn_torch.structure import CONFIGS
+
+        cls = CONFIGS.get(str(values.get("name")))
+        if cls is not None and is_dataclass(cls):
+            out |= {f.name for f in fields(cls)}
     table = OPTIONAL.get(group, {})
     for spec in (table.get("*"), table.get(option) if option else None):
         if isinstance(spec, str):
@@ -163,7 +169,7 @@ def check_config(cfg: Mapping[str, Any], error: Callable[[str], Exception] = Inv
             continue
         where = str(root / group / f"{option}.yaml")
         defaults = options[option]
-        _check_keys(group, values, set(defaults) | _optional(group, option), where, error)
+        _check_keys(group, values, set(defaults) | _optional(group, option, values), where, error)
         for key, value in values.items():
             if key in defaults:
                 _check_type(group, option, key, value, defaults[key], where, error)

@@ -129,10 +129,10 @@ def class_scores(policy: torch.nn.Module, frames: np.ndarray, batch: int = 256) 
 def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     """Train, calibrate, export and measure one policy; returns (and writes) ``metrics.json``."""
     start = time.perf_counter()
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
     check_config_keys(cfg, ConfigError)  # unknown keys, types, counts (names the group and field)
     aug = check_config(cfg)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
     if int(cfg.get("threads", 0) or 0) > 0:
         torch.set_num_threads(int(cfg["threads"]))
     seed = int(cfg.get("seed", 0))

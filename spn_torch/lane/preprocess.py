@@ -180,7 +180,7 @@ class Preprocess(nn.Module):
         gray = to_gray(frames, self.legacy_gray)
         if self.equalize:
             gray = equalize_hist(gray)
-        return (gray >> (8 - self.bits)).reshape(frames.shape[0], NUM_PIXELS)  # also for an empty batch
+        return (gray >> (8 - self.bits)).reshape(frames.shape[0], 3600)  # explicit size: also for an empty batch (TorchScript needs the literal)
 
     def _binarize(self, frames: torch.Tensor) -> torch.Tensor:
         """:func:`to_gray` -> :func:`gaussian_blur5` -> :func:`otsu_threshold` -> ``>``, bit-exact with
@@ -191,7 +191,7 @@ class Preprocess(nn.Module):
         x = frames.to(torch.float32)
         gray = torch.floor(torch.matmul(x, self.gray_weights) * self.gray_scale + 0.5)
         blurred = torch.floor(torch.matmul(torch.matmul(self.blur_rows, gray), self.blur_cols_t) * (1.0 / 256.0) + 0.5)
-        flat = blurred.reshape(batch, NUM_PIXELS)  # explicit: an empty batch has no -1 to infer
+        flat = blurred.reshape(batch, 3600)  # explicit size (not -1): also for an empty batch
         hist = torch.zeros(batch, 256, dtype=torch.float64, device=frames.device).scatter_add_(
             1, flat.to(torch.int64), torch.ones(flat.shape, dtype=torch.float64, device=frames.device))
         p = hist / float(flat.shape[1])
