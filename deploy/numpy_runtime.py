@@ -17,15 +17,21 @@ At load the runtime compiles the arrays into a plan (:class:`_Plan`), as the tor
 
 ``NumpySPN.log_value(x)`` is log S(x); ``NumpySPN.class_log_joint(x, class_var, C)`` is
 log S(x, y) for every class value y.
+
+The class posterior is divided by the policy's calibration ``temperature`` before the softmax.
+A tensorized network (schema ``spn_torch.tensorized/1``) is evaluated by
+``deploy/numpy_tensorized.py`` instead, all classes in one pass.
 """
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from deploy.numpy_preprocess import num_levels, parse_method, preprocess
+from deploy.numpy_tensorized import TENSORIZED_SCHEMA, NumpyTensorizedSPN
 from deploy.spec import PolicyFormatError, check_metadata
 
 ARRAYS_SCHEMA = "spn_torch.arrays/1"
@@ -353,18 +359,29 @@ class NumpyPolicy:
             raise PolicyFormatError(
                 f"{source}: num_classes is {self.num_classes}, metadata lists {len(self.metadata['actions'])} actions"
             )
-        self.spn = NumpySPN(arrays, source)
+        self.temperature = float(arrays["temperature"]) if "temperature" in arrays else 1.0
+        if not (np.isfinite(self.temperature) and self.temperature > 0):
+            raise PolicyFormatError(f"{source}: temperature must be a finite number > 0, got {self.temperature}")
+        if str(_key(arrays, "spn_schema", source)) == TENSORIZED_SCHEMA:
+            self.spn = NumpyTensorizedSPN(arrays, source)
+        else:
+            self.spn = NumpySPN(arrays, source)
         if not 0 <= self.class_var < self.spn.num_vars or self.spn.num_vars != 3601:
             raise PolicyFormatError(
                 f"{source}: expected 3600 pixel variables + class variable, got num_vars={self.spn.num_vars}, "
                 f"class_var={self.class_var}"
             )
-        if self.num_classes > self.spn.max_categories:
+        if isinstance(self.spn, NumpySPN):
+            if self.num_classes > self.spn.max_categories:
+                raise PolicyFormatError(
+                    f"{source}: {self.num_classes} classes but the leaf tables hold {self.spn.max_categories} values"
+                )
+            self.spn.plan(self.class_var)
+        elif self.spn.num_classes != self.num_classes:
             raise PolicyFormatError(
-                f"{source}: {self.num_classes} classes but the leaf tables hold {self.spn.max_categories} values"
+                f"{source}: num_classes is {self.num_classes}, the tensorized network has {self.spn.num_classes} classes"
             )
         self.num_levels = num_levels(self.method)
-        self.spn.plan(self.class_var)
 
     def predict(self, frames: np.ndarray) -> np.ndarray:
         """Class posterior ``(batch, num_classes)`` for uint8 BGR frames ``(batch, 45, 80, 3)``."""
@@ -373,12 +390,21 @@ class NumpyPolicy:
     def predict_with_evidence(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Class posterior ``(batch, num_classes)`` and log P(frame) ``(batch,)`` (class summed out)."""
         pixels = preprocess(frames, self.method, self.legacy_gray)
-        rows = np.insert(pixels, self.class_var, 0, axis=1)
-        joint = self.spn.class_log_joint(rows, self.class_var, self.num_classes)
+        scores = None
+        if isinstance(self.spn, NumpyTensorizedSPN):
+            joint = self.spn.class_log_joint(pixels)
+            if self.spn.max_classes:  # classified by max-product class scores; log P(frame) stays the sum
+                scores = self.spn.class_log_joint(pixels, max_product=True)
+        else:
+            rows = np.insert(pixels, self.class_var, 0, axis=1)
+            joint = self.spn.class_log_joint(rows, self.class_var, self.num_classes)
         top = joint.max(axis=1, keepdims=True)
-        p = np.exp(joint - top)
-        total = p.sum(axis=1, keepdims=True)
-        return p / total, (top + np.log(total))[:, 0]
+        evidence = (top + np.log(np.exp(joint - top).sum(axis=1, keepdims=True)))[:, 0]
+        if scores is None:
+            scores = joint
+        scaled = (scores - scores.max(axis=1, keepdims=True)) / self.temperature  # calibration temperature
+        p = np.exp(scaled)
+        return p / p.sum(axis=1, keepdims=True), evidence
 
 
 def load_npz(path: str | Path) -> NumpyPolicy:
@@ -387,6 +413,6 @@ def load_npz(path: str | Path) -> NumpyPolicy:
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # truncated / bit-flipped archives too
         raise PolicyFormatError(f"{path}: cannot read as a numpy .npz archive ({exc})") from None
     return NumpyPolicy(arrays, str(path))

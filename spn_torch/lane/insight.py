@@ -18,9 +18,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from deploy.spec import ACTIONS
 from spn_torch.semiring import Semiring
-
-ACTIONS = ("UP", "LEFT", "RIGHT")
 
 
 def _class_rows(num_vars: int, class_var: int, num_classes: int, repeat: int = 1) -> Tuple[Tensor, Tensor]:
