@@ -1,6 +1,7 @@
 """Policy latency and throughput, preprocessing included, in both runtimes (TorchScript and numpy).
 
-    python benchmarks/bench_latency.py --policy outputs/.../policy.pt      # a trained policy (+ its .npz)
+    python benchmarks/bench_latency.py --policy outputs/.../policy.pt      # a trained policy (+ its .npz),
+                                                                           # compiled or tensorized
     python benchmarks/bench_latency.py --edges 250000                      # a random LearnSPN-shaped policy
     python benchmarks/bench_latency.py --graph net.json                    # a q4 policy around a saved graph
     python benchmarks/bench_latency.py --policy p.pt --edges 250000 --rounds 7 --batch 256
@@ -100,8 +101,12 @@ def measure(path: Path, frames: np.ndarray, rounds: int, calls: int) -> dict:
     return out
 
 
-def edges_of(path: Path) -> int:
+def size_of(path: Path) -> str:
+    """Edges of a compiled policy's network; for a tensorized one, its parameter count."""
     with np.load(path.with_suffix(".npz")) as z:
+        if "num_layers" not in z.files:  # spn_torch.tensorized/1: leaf table + stage weights
+            weights = z["leaf_log_probs"].size + sum(z[f"stage{i}_log_weights"].size for i in range(int(z["num_stages"])))
+            return f"{weights:,} weights (tensorized)"
         total = 0
         for i in range(int(z["num_layers"])):
             if str(z[f"layer{i}_kind"]) == "sum":
@@ -109,7 +114,7 @@ def edges_of(path: Path) -> int:
             else:
                 total += int(z[f"layer{i}_child"].shape[0]) if f"layer{i}_parent" in z.files else int(
                     (z[f"layer{i}_child"] >= 0).sum())
-        return total
+        return f"{total:,}"
 
 
 def main() -> None:
@@ -146,11 +151,11 @@ def main() -> None:
     print(f"| policy | edges | runtime | single ms/frame | batch {args.batch} ms/frame | batch speed-up | aten ops |")
     print("|---|---|---|---|---|---|---|")
     for path in paths:
-        edges = edges_of(path)
+        size = size_of(path)
         for rt in args.runtimes:
             file = path if rt == "torch" else path.with_suffix(".npz")
             r = measure(file, frames, args.rounds, args.calls)
-            print(f"| {path.name} | {edges:,} | {rt} | {r['single_ms']:.3f} | {r['batched_ms']:.4f} | "
+            print(f"| {path.name} | {size} | {rt} | {r['single_ms']:.3f} | {r['batched_ms']:.4f} | "
                   f"{r['speedup']:.1f}x | {r.get('aten_ops', '-')} |", flush=True)
     print(f"(load after: {os.getloadavg()[0]:.2f})")
 
