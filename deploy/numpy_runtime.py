@@ -377,10 +377,6 @@ class NumpyPolicy:
                     f"{source}: {self.num_classes} classes but the leaf tables hold {self.spn.max_categories} values"
                 )
             self.spn.plan(self.class_var)
-        elif self.spn.num_classes != self.num_classes:
-            raise PolicyFormatError(
-                f"{source}: num_classes is {self.num_classes}, the tensorized network has {self.spn.num_classes} classes"
-            )
         self.num_levels = num_levels(self.method)
 
     def predict(self, frames: np.ndarray) -> np.ndarray:
