@@ -24,6 +24,7 @@ from spn_torch.lane import calibration, insight, occlusion, ood
 from spn_torch.lane.datasets import load_lane_data
 from spn_torch.lane.pipeline import predict, preprocess_frames
 from spn_torch.lane.policy import load_policy
+from spn_torch.lane.progress import Steps, bar
 
 DEFAULT_SHARED = Path(__file__).resolve().parent.parent / "shared"
 
@@ -52,12 +53,15 @@ def _limit(frames: np.ndarray, labels: np.ndarray, n: int) -> tuple[np.ndarray, 
 
 def probe(spn_dir: str, cnn_dir: str | None = None, extra: List[str] = (), n: int = 300, shift_n: int = 200,
           shared: Path | None = DEFAULT_SHARED, fractions=(0.0, 0.25, 0.5, 0.75, 0.9, 0.97),
-          do_insight: bool = True, seed: int = 0) -> Dict[str, Any]:
-    """Run every measurement; returns the JSON-ready results (also written to ``probe.json``)."""
+          do_insight: bool = True, seed: int = 0, progress: bool = False) -> Dict[str, Any]:
+    """Run every measurement; returns the JSON-ready results (also written to ``probe.json``).
+    ``progress``: a line per step and bars over the long ones, on stderr."""
     run = Run(spn_dir)
     if not run.is_spn:
         raise ValueError(f"{spn_dir}: the first run must be an SPN policy (got model {run.model!r})")
     cnn = Run(cnn_dir) if cnn_dir else None
+    steps = Steps(7 if do_insight else 6, "probe", progress)
+    steps.next(f"regenerating the run's frames ({run.metrics['config']['data'].get('source', '?')} data)")
     data = run.data()
     test_x, test_y = _limit(data.test_frames, data.test_labels, n)
     train_x = data.train_frames
@@ -68,10 +72,15 @@ def probe(spn_dir: str, cnn_dir: str | None = None, extra: List[str] = (), n: in
                f"{run.label} max-softmax": lambda f: ood.max_softmax_scores(run.policy, f)}
     if cnn is not None:
         scorers[f"{cnn.label} max-softmax"] = lambda f: ood.max_softmax_scores(cnn.policy, f)
-    shifts = {name: ood.shifted_frames(name, shift_n, seed=1000 + i) for i, name in enumerate(ood.SHIFTS)}
+    steps.next(f"rendering {shift_n} frames for each of {len(ood.SHIFTS)} shifts")
+    shifts = {}
+    for i, name in enumerate(bar(ood.SHIFTS, "shifted frames", "shift", progress)):
+        shifts[name] = ood.shifted_frames(name, shift_n, seed=1000 + i)
     if shared is not None and Path(shared).is_dir():
         shifts["real_robot"] = ood.load_real_frames(shared)
-    out["ood_auc"] = ood.ood_table(scorers, test_x, shifts)
+    steps.next(f"OOD scores of {', '.join(scorers)}")
+    out["ood_auc"] = ood.ood_table(scorers, test_x, shifts, progress)
+    steps.next("OOD threshold from the training frames and flag rates")
     meta = ood.calibrate_ood(run.policy, train_x)
     thr = meta["ood_threshold"]
     out["ood_calibration"] = meta
@@ -80,14 +89,16 @@ def probe(spn_dir: str, cnn_dir: str | None = None, extra: List[str] = (), n: in
         out["ood_flag_rate"][name] = float(np.mean(ood.log_evidence_scores(run.policy, frames) < thr))
 
     # ---- occlusion
+    steps.next(f"accuracy under occlusion ({len(fractions)} fractions, random and block)")
     levels = preprocess_frames(run.policy.preprocess, test_x)
     train_levels = preprocess_frames(run.policy.preprocess, train_x)
     same_pre = cnn is not None and cnn.meta.get("preprocess") == run.meta.get("preprocess")
     methods = occlusion.policy_methods(run.policy, cnn.policy if same_pre else None, train_levels)
-    out["occlusion"] = {kind: occlusion.occlusion_curve(methods, levels, test_y, fractions, kind, seed)
+    out["occlusion"] = {kind: occlusion.occlusion_curve(methods, levels, test_y, fractions, kind, seed, progress=progress)
                         for kind in ("random", "block")}
 
     # ---- calibration
+    steps.next("calibration" + (f" (regenerating the frames of {len(extra)} more runs)" if extra else ""))
     preds = {run.label: (predict(run.policy, test_x), test_y)}
     for folder in extra:
         other = Run(folder)
@@ -104,13 +115,26 @@ def probe(spn_dir: str, cnn_dir: str | None = None, extra: List[str] = (), n: in
     if do_insight:
         from torch.utils.tensorboard import SummaryWriter
 
+        steps.next("pictures: MPE frames, samples, completions, sensitivity maps")
         writer = SummaryWriter(str(run.folder / "tensorboard"))
         try:
             out["insight"] = insight.write_insight(run.policy, test_x, test_y, run.folder / "insight", writer, seed=seed)
         finally:
             writer.close()
     (run.folder / "probe.json").write_text(json.dumps(out, indent=2))
+    steps.close()
     return out
+
+
+def written(res: Dict[str, Any]) -> List[str]:
+    """What :func:`probe` wrote: ``wrote PATH`` lines."""
+    folder = Path(res["spn_run"])
+    lines = [f"wrote {folder / 'probe.json'}", f"wrote {res['reliability_png']}"]
+    if "insight" in res:
+        files = res["insight"]["files"]
+        lines.append(f"wrote {folder / 'insight'}/: {len(files)} pictures ({', '.join(Path(f).name for f in files)})")
+        lines.append(f"wrote TensorBoard images insight/* into {folder / 'tensorboard'}")
+    return lines
 
 
 def format_tables(res: Dict[str, Any]) -> str:
@@ -149,14 +173,17 @@ def main(argv: List[str] | None = None) -> int:
     ap.add_argument("--shift-n", type=int, default=200, help="frames per synthetic shift (default 200)")
     ap.add_argument("--shared", type=Path, default=DEFAULT_SHARED, help="folder with data/robot_frames etc.")
     ap.add_argument("--no-insight", action="store_true", help="skip the pictures")
+    ap.add_argument("--no-progress", action="store_true", help="no progress lines and bars on stderr")
     args = ap.parse_args(argv)
     torch.set_num_threads(max(1, torch.get_num_threads()))
     try:
-        res = probe(args.spn_run, args.cnn, args.extra, args.n, args.shift_n, args.shared, do_insight=not args.no_insight)
+        res = probe(args.spn_run, args.cnn, args.extra, args.n, args.shift_n, args.shared,
+                    do_insight=not args.no_insight, progress=not args.no_progress)
     except (FileNotFoundError, ValueError) as err:
         print(f"probe: {err}", file=sys.stderr)
         return 2
     print(format_tables(res))
+    print("\n".join(written(res)))
     return 0
 
 

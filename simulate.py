@@ -16,9 +16,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
-from spn_torch.lane.sim import Latency, RobotConfig, SimConfig, run_safe
+from spn_torch.lane.sim import Latency, RobotConfig, SimConfig
 from spn_torch.lane.sim_tracks import PAPER_TRACKS, load_track
 
 COMMANDS = ("run", "sweep", "table4", "choose", "dagger")
@@ -33,6 +34,7 @@ def _sim_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--frame-period", type=float, default=1 / 30, help="shortest time between decisions (camera frame, s)")
     g.add_argument("--appearance", choices=("default", "sample"), default="default")
     g.add_argument("--start-offset", type=float, default=0.0, help="lateral start offset (m, left positive)")
+    g.add_argument("--no-progress", action="store_true", help="no progress bars on stderr (TQDM_DISABLE=1 also works)")
     r = p.add_argument_group("robot")
     d = RobotConfig()
     r.add_argument("--forward-speed", type=float, default=d.forward_speed, help="m/s of both wheels for UP")
@@ -50,12 +52,14 @@ def _configs(a: argparse.Namespace, **extra) -> dict:
 
 
 def cmd_run(a: argparse.Namespace) -> int:
+    from spn_torch.lane.progress import simulate_with_progress
     from spn_torch.lane.sim_report import metrics_markdown, write_run_report
 
     track = load_track(a.track)
     video = None if a.video in ("", "none") else a.video
     kw = _configs(a, record_frames=video is not None, record_every=a.record_every)
-    result = run_safe(track, a.policy, Latency.parse(a.latency), **kw)
+    result = simulate_with_progress(track, a.policy, Latency.parse(a.latency), f"{track.name}: {a.policy}",
+                                    not a.no_progress, leave=True, **kw)
     paths = write_run_report(result, track, a.out, video=video, trace_plot="trace.png")
     print(metrics_markdown([result.metrics]))
     for p in paths:
@@ -67,13 +71,22 @@ def cmd_run(a: argparse.Namespace) -> int:
 
 
 def cmd_sweep(a: argparse.Namespace) -> int:
-    from spn_torch.lane.studies import latency_sweep
+    from spn_torch.lane.studies import latency_sweep, policy_names
 
-    policies = {(Path(p).parent.name if Path(p).name == "policy.pt" else p): p for p in a.policy}
+    started = time.time()
+    policies = policy_names(a.policy)
     lats = [float(x) for x in a.latencies.split(",")]
-    res = latency_sweep(policies, lats, a.out, track=a.track, seeds=_seeds(a.seeds), config=_configs(a)["config"])
+    res = latency_sweep(policies, lats, a.out, track=a.track, seeds=_seeds(a.seeds), config=_configs(a)["config"],
+                        progress=not a.no_progress)
     print((Path(a.out) / "latency_sweep.md").read_text())
+    _report_written(a.out, started)
     return 0 if res else 1
+
+
+def _report_written(out: str, started: float) -> None:
+    from spn_torch.lane.progress import report_written, written_since
+
+    report_written(written_since(out, started))
 
 
 def _seeds(text: str) -> list[int]:
@@ -92,18 +105,21 @@ def _models(a: argparse.Namespace):
 def cmd_table4(a: argparse.Namespace) -> int:
     from spn_torch.lane.studies import device_factor, table4
 
+    started = time.time()
     _, picks = _models(a)
     for role, (m, why) in picks.items():
         print(f"{role}: {m.name} ({why})")
     res = table4({r: m for r, (m, _) in picks.items()}, a.out, device_factor(a.device), a.tracks.split(","),
-                 _seeds(a.seeds), _configs(a)["config"])
+                 _seeds(a.seeds), _configs(a)["config"], progress=not a.no_progress)
     print(res["markdown"])
+    _report_written(a.out, started)
     return 0
 
 
 def cmd_choose(a: argparse.Namespace) -> int:
     from spn_torch.lane.studies import choose_model, device_factor, latency_sweep
 
+    started = time.time()
     models, picks = _models(a)
     chosen = {r: m for r, (m, _) in picks.items()} if a.table4_models else {m.name: m for m in models}
     if a.sweep_json:
@@ -111,17 +127,19 @@ def cmd_choose(a: argparse.Namespace) -> int:
     else:
         lats = [float(x) for x in a.latencies.split(",")]
         sweep = latency_sweep({k: m.path for k, m in chosen.items()}, lats, a.out, track=a.track,
-                              seeds=_seeds(a.seeds), config=_configs(a)["config"])
+                              seeds=_seeds(a.seeds), config=_configs(a)["config"], progress=not a.no_progress)
     res = choose_model(sweep, chosen, factor=device_factor(a.device) if a.device else None, budget=a.budget)
     print(res["why"])
     Path(a.out).mkdir(parents=True, exist_ok=True)
     (Path(a.out) / "choice.json").write_text(json.dumps(res, indent=2))
+    _report_written(a.out, started)
     return 0 if res["choice"] else 1
 
 
 def cmd_dagger(a: argparse.Namespace) -> int:
     from spn_torch.lane.studies import dagger, train_config
 
+    started = time.time()
     overrides: dict = {"data": {"n_train": a.n_train, "n_test": a.n_test}, "seed": a.seed}
     if a.epochs is not None:
         overrides["weights" if a.model == "spn" else "model"] = {"epochs": a.epochs}
@@ -130,6 +148,7 @@ def cmd_dagger(a: argparse.Namespace) -> int:
     res = dagger(cfg, a.out, track=a.track, iterations=a.iterations, latency=a.latency_s,
                  collect_seeds=_seeds(a.collect_seeds), eval_seeds=_seeds(a.eval_seeds), config=sim)
     print(res["markdown"])
+    _report_written(a.out, started)
     return 0
 
 

@@ -13,7 +13,6 @@ others go on.
 
 from __future__ import annotations
 
-import json
 import logging
 import sys
 import traceback
@@ -53,9 +52,33 @@ def main(cfg: DictConfig) -> float | None:
         if fail_fast:
             raise
         return None
-    log.info(summary_line(metrics))
-    print(json.dumps({k: metrics[k] for k in ("accuracy", "ms_per_frame", "total_seconds", "edges")}))
+    if sweeping:  # one line per cell; the sweep's own progress and table come from SweepProgressCallback
+        cell = " ".join(HydraConfig.get().overrides.task)
+        log.info("cell %s (%s): %s", HydraConfig.get().job.num, cell, summary_line(metrics))
+    else:
+        log.info(summary_line(metrics))
+        log.info(written_line(run_dir))
     return metrics["accuracy"]
+
+
+def written_line(run_dir: Path) -> str:
+    """Where the run's files are, and how to look at them."""
+    names = [p.name + ("/" if p.is_dir() else "") for p in sorted(run_dir.iterdir()) if not p.name.startswith(".")]
+    line = f"wrote {run_dir}/: {', '.join(names)}"
+    if (run_dir / "tensorboard").is_dir():
+        line += f" (curves: {tensorboard_command()} --logdir {run_dir})"
+    return line
+
+
+def tensorboard_command() -> str:
+    """The ``tensorboard`` script next to this Python (``.venv/bin/tensorboard``), as a user can type it."""
+    script = Path(sys.executable).with_name("tensorboard")
+    if not script.exists():
+        return "tensorboard"
+    try:
+        return str(script.relative_to(Path.cwd()))
+    except ValueError:
+        return str(script)
 
 
 if __name__ == "__main__":

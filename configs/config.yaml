@@ -27,3 +27,6 @@ hydra:
     chdir: false
   launcher:
     n_jobs: 2
+  callbacks:
+    sweep_progress:  # -m sweeps: a line per finished cell, then the table of cells (cells.md)
+      _target_: spn_torch.lane.sweep_progress.SweepProgressCallback

@@ -4,7 +4,8 @@ Sources (``open_source(spec)``): an integer device index or a video file
 (``cv2.VideoCapture``), a recording session folder (``catalog.jsonl``, see
 :mod:`deploy.catalog`) or a folder of numbered images (the original robot project's
 layout, labels read from ``<folder>_pickle`` when present, through the restricted loader of
-:mod:`deploy.safe_pickle`: a pickle that refers to any object is refused). Each has
+:mod:`deploy.safe_pickle`: a pickle that refers to any object is refused; or from the file
+names, ``<n>-<label>.png`` such as ``1-right.png``), replayed in the order of ``<n>``. Each has
 ``read() -> (ok, frame)``, ``release()``, ``finite`` (a file that ends) and optionally ``labels``.
 
 :class:`Camera` reads its source in a thread and keeps only the newest frame, resized to the
@@ -14,6 +15,7 @@ pipeline did.
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -39,7 +41,7 @@ class VideoSource:
     """``cv2.VideoCapture`` over a device index or a video file."""
 
     def __init__(self, spec: int | str, width: int | None = None, height: int | None = None) -> None:
-        self.cap = cv2.VideoCapture(spec)
+        self.cap = _quiet_open(spec)
         self.finite = not isinstance(spec, int)
         self.labels = None
         if not self.cap.isOpened():
@@ -55,6 +57,20 @@ class VideoSource:
 
     def release(self) -> None:
         self.cap.release()
+
+
+def _quiet_open(spec: int | str) -> "cv2.VideoCapture":
+    """``cv2.VideoCapture(spec)`` without OpenCV's own warnings for a device that is not there
+    (the caller reports it, with what to do instead)."""
+    logging = getattr(getattr(cv2, "utils", None), "logging", None)
+    if logging is None or not isinstance(spec, int):
+        return cv2.VideoCapture(spec)
+    level = logging.getLogLevel()
+    logging.setLogLevel(logging.LOG_LEVEL_ERROR)
+    try:
+        return cv2.VideoCapture(spec)
+    finally:
+        logging.setLogLevel(level)
 
 
 class FolderSource:
@@ -77,13 +93,11 @@ class FolderSource:
             files = [p for p in folder.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg")]
             if not files:
                 raise OSError(f"camera {str(folder)!r}: folder has no catalog.jsonl and no images")
-            files.sort(key=lambda p: (0, int(p.stem)) if p.stem.isdigit() else (1, p.stem))
+            files.sort(key=_frame_order)
             names = self._pickle_labels(folder.with_name(folder.name + "_pickle"))
             self.paths = files
             self._frames = None
-            self.labels = [
-                LABEL_NAMES.index(names[p.stem]) if names.get(p.stem) in LABEL_NAMES else None for p in files
-            ]
+            self.labels = [_label_index(names.get(p.stem) or _name_label(p.stem)) for p in files]
         self.pos = 0
 
     @staticmethod
@@ -105,6 +119,27 @@ class FolderSource:
 
     def release(self) -> None:
         self.pos = 1 << 62
+
+
+NAMED_FRAME = re.compile(r"(\d+)[-_ ]([A-Za-z]+)")
+
+
+def _frame_order(path: Path) -> tuple:
+    """Numbered frames (``12.png``, ``12-left.png``) by their number, then the rest by name."""
+    m = NAMED_FRAME.fullmatch(path.stem)
+    if path.stem.isdigit() or m:
+        return (0, int(m.group(1) if m else path.stem), path.stem)
+    return (1, 0, path.stem)
+
+
+def _name_label(stem: str) -> str | None:
+    """The label a file name carries (``1-right`` -> ``right``), else None."""
+    m = NAMED_FRAME.fullmatch(stem)
+    return m.group(2).lower() if m else None
+
+
+def _label_index(name: str | None) -> int | None:
+    return LABEL_NAMES.index(name) if name in LABEL_NAMES else None
 
 
 def open_source(spec: str | int, width: int | None = None, height: int | None = None):

@@ -134,6 +134,15 @@ def fail(code: ExitCode, message: str) -> int:
     return int(code)
 
 
+def no_camera_hint(spec: str) -> str:
+    """What to do when camera ``spec`` would not open: for a device index, how to replay frames."""
+    if not str(spec).isdigit():
+        return ""
+    return ("No camera device here? Replay recorded frames instead: --camera FOLDER, either a recording "
+            "session (catalog.jsonl, written by deploy.record) or a folder of numbered images (0.png, 1.png ... "
+            "or 1-right.png, the label in the name), e.g. --camera ../shared/data/robot_frames; or --camera VIDEO.mp4")
+
+
 def open_source_and_drive(args: argparse.Namespace, backends: list | None = None):
     """Check the motor options, open the camera, then the drive: ``(source, drive, None)``, or
     ``(None, None, exit status)`` after printing why (the camera is released when the brick
@@ -150,7 +159,10 @@ def open_source_and_drive(args: argparse.Namespace, backends: list | None = None
     except RefusedPickle as exc:
         return None, None, fail(ExitCode.REFUSED_DATA, str(exc))
     except OSError as exc:
-        return None, None, fail(ExitCode.NO_CAMERA, str(exc))
+        code = fail(ExitCode.NO_CAMERA, str(exc))
+        if no_camera_hint(args.camera):
+            print(no_camera_hint(args.camera), file=sys.stderr)
+        return None, None, code
     try:
         drive = open_drive(args, backends, config)
     except Exception as exc:  # nxt.locator.BrickNotFoundError, USB/Bluetooth errors

@@ -57,7 +57,17 @@ class _Recorder:
         self.signalled.append(ExitCode.SIGINT if signum == signal.SIGINT else ExitCode.SIGTERM)
 
     def loop(self) -> tuple[ExitCode, str]:
+        from deploy.record_status import StatusLine
+
+        status = StatusLine()
+        try:
+            return self._loop(status)
+        finally:
+            status.end()
+
+    def _loop(self, status) -> tuple[ExitCode, str]:
         from deploy.keys import Teleop, decode_cv2
+        from deploy.record_status import draw_status
 
         args, drive, writer, camera = self.args, self.drive, self.writer, self.camera
         finite = getattr(self.source, "finite", False)
@@ -66,17 +76,20 @@ class _Recorder:
         while True:
             if self.signalled:
                 return self.signalled[0], "signal"
+            status.update(teleop.state, writer.next_index)
             names = self.terminal.poll(0.0) if self.terminal is not None else []
             if self.window and shown is not None:
                 import cv2
 
-                cv2.imshow("record", cv2.resize(shown, (shown.shape[1] * 3, shown.shape[0] * 3)))
+                big = cv2.resize(shown, (shown.shape[1] * 3, shown.shape[0] * 3))
+                cv2.imshow("record", draw_status(big, teleop.state, writer.next_index))
                 names.append(decode_cv2(cv2.waitKeyEx(1)))
             cmds = [teleop.handle(n) for n in names]
             if "quit" in cmds:
                 return ExitCode.OK, "quit key"
             if "exclude" in cmds:
                 span = writer.exclude_recent(args.exclude_seconds, "key")
+                status.end()
                 print(f"excluded frames {span}", file=sys.stderr)
             frame = camera.latest(timeout=0.02)
             now = time.monotonic()

@@ -191,26 +191,29 @@ def write_insight(policy: Any, frames: np.ndarray, labels: np.ndarray, out_dir: 
     Per class: ``mpe_<A>.png`` (MPE frame), ``samples_<A>.png`` (``per_class`` draws from
     P(x | y)), ``completion_<A>.png`` (a test frame, the frame with its ``half`` covered and
     the MPE completion given the rest and the class) and ``sensitivity_<A>.png`` (the frame, its
-    per-pixel map of log P(y | x) and of the log-odds of y; red: the pixel supports y). With a TensorBoard ``writer`` the same images go to ``insight/*``.
+    per-pixel map of log P(y | x) and of the log-odds of y; red: the pixel supports y), each a
+    titled figure with axes and colour bars (:mod:`spn_torch.lane.insight_figures`). With a
+    TensorBoard ``writer`` the same figures go to ``insight/*``.
     ``frames`` uint8 ``(n, 45, 80, 3)``, ``labels`` ``(n,)``. Returns paths and summary numbers.
     """
-    import cv2
+    from spn_torch.lane import insight_figures as fig
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     spn, cv, nc = policy.spn, int(policy.class_var), int(policy.num_classes)
     nl = int(policy.preprocess.num_levels)
+    pre = _preprocess_name(policy)
     with torch.inference_mode():
         levels = policy.preprocess(torch.from_numpy(np.ascontiguousarray(frames)))
     mpe = class_mpe(spn, cv, nc).numpy()
     samples = class_samples(spn, cv, nc, per_class, seed).numpy()
     cover = half_mask((45, 80), half)
     result: Dict[str, Any] = {"files": [], "sensitivity": {}}
-    images: Dict[str, np.ndarray] = {}
+    images: Dict[str, np.ndarray] = {}  # RGB figures
     for c in range(nc):
         name = ACTIONS[c] if c < len(ACTIONS) else str(c)
-        images[f"mpe_{name}"] = levels_image(mpe[c], nl)
-        images[f"samples_{name}"] = _row_of([levels_image(s, nl) for s in samples[c]])
+        images[f"mpe_{name}"] = fig.mpe_figure(mpe[c], nl, name, pre)
+        images[f"samples_{name}"] = fig.samples_figure(list(samples[c]), nl, name, pre)
         idx = np.flatnonzero(np.asarray(labels) == c)
         if len(idx) == 0:
             continue
@@ -218,20 +221,30 @@ def write_insight(policy: Any, frames: np.ndarray, labels: np.ndarray, out_dir: 
         row = torch.cat([x, torch.tensor([c])]).unsqueeze(0)
         missing = torch.cat([cover, torch.zeros(1, dtype=torch.bool)]).unsqueeze(0)
         filled = complete(spn, row, missing)[0, :cv].numpy()
-        covered = levels_image(x.numpy(), nl).copy()
-        covered[np.kron(cover.view(45, 80).numpy(), np.ones((4, 4), bool))] = 128
-        images[f"completion_{name}"] = _row_of([levels_image(x.numpy(), nl), covered, levels_image(filled, nl)])
+        images[f"completion_{name}"] = fig.completion_figure(x.numpy(), cover.numpy(), filled, nl, name, half, pre)
         delta, _ = sensitivity(spn, x, cv, nc, target=c)
         odds, _ = sensitivity(spn, x, cv, nc, target=c, measure="log_odds")
-        images[f"sensitivity_{name}"] = _row_of(
-            [levels_image(x.numpy(), nl), signed_map_image(delta.numpy()), signed_map_image(odds.numpy())])
+        images[f"sensitivity_{name}"] = fig.sensitivity_figure(x.numpy(), delta.numpy(), odds.numpy(), nl, name, pre)
         result["sensitivity"][name] = {"posterior_max_abs": float(delta.abs().max()),
                                        "log_odds_max_abs": float(odds.abs().max())}
+    import cv2
+
     for key, img in images.items():
         path = out_dir / f"{key}.png"
-        cv2.imwrite(str(path), img)
+        cv2.imwrite(str(path), img[..., ::-1])
         result["files"].append(str(path))
         if writer is not None:
-            rgb = img[..., ::-1] if img.ndim == 3 else img
-            writer.add_image(f"insight/{key}", np.ascontiguousarray(rgb), 0, dataformats="HWC" if img.ndim == 3 else "HW")
+            writer.add_image(f"insight/{key}", np.ascontiguousarray(img), 0, dataformats="HWC")
     return result
+
+
+def _preprocess_name(policy: Any) -> str:
+    method = getattr(policy.preprocess, "method", None)
+    if isinstance(method, str):
+        return method
+    try:
+        import json
+
+        return str(json.loads(policy.metadata).get("preprocess", "?"))
+    except (AttributeError, ValueError, TypeError):
+        return "?"

@@ -120,20 +120,28 @@ def occlusion_curve(
     kind: str = "random",
     seed: int = 0,
     batch: int = 128,
+    progress: bool = False,
 ) -> Dict[str, Dict[float, float]]:
     """Accuracy per method per occlusion fraction: ``{method: {fraction: accuracy}}``.
 
     ``methods`` map ``(levels (b, p), missing (b, p) bool) -> (b, 3)`` scores; every method sees
-    the same masks (``kind``: ``random`` or ``block``, drawn from ``seed``).
+    the same masks (``kind``: ``random`` or ``block``, drawn from ``seed``). ``progress``: a
+    bar over the (fraction, method) cells on stderr.
     """
+    from spn_torch.lane.progress import bar
+
     if kind not in MASKS:
         raise ValueError(f"unknown occlusion kind {kind!r}; known: {', '.join(MASKS)}")
     out: Dict[str, Dict[float, float]] = {name: {} for name in methods}
+    cells = bar(None, f"{kind} occlusion", "cell", progress, total=len(fractions) * len(methods))
     for frac in fractions:
         mask = MASKS[kind](len(levels), float(frac), np.random.default_rng(seed))
         masks = torch.from_numpy(mask.reshape(len(levels), -1))
         for name, fn in methods.items():
+            cells.set_postfix_str(f"{name} at {frac:g}")
             out[name][float(frac)] = _accuracy(fn, levels, masks, np.asarray(labels), batch)
+            cells.update(1)
+    cells.close()
     return out
 
 

@@ -166,12 +166,19 @@ def load_real_frames(shared_dir: str | Path) -> np.ndarray:
 
 
 def ood_table(scorers: Mapping[str, Callable[[np.ndarray], np.ndarray]], in_frames: np.ndarray,
-              out_sets: Mapping[str, np.ndarray]) -> Dict[str, Dict[str, float]]:
-    """AUC per (shift, scorer): ``{shift: {scorer: auc}}``; scorers map frames to scores ``(n,)``."""
+              out_sets: Mapping[str, np.ndarray], progress: bool = False) -> Dict[str, Dict[str, float]]:
+    """AUC per (shift, scorer): ``{shift: {scorer: auc}}``; scorers map frames to scores ``(n,)``
+    (``progress``: a bar over the frame sets on stderr)."""
+    from spn_torch.lane.progress import bar
+
+    sets = bar(None, "OOD scores", "set", progress, total=1 + len(out_sets))
     base = {name: fn(in_frames) for name, fn in scorers.items()}
+    sets.update(1)
     table: Dict[str, Dict[str, float]] = {}
     for shift, frames in out_sets.items():
-        if len(frames) == 0:
-            continue
-        table[shift] = {name: roc_auc(base[name], fn(frames)) for name, fn in scorers.items()}
+        sets.set_postfix_str(shift)
+        if len(frames):
+            table[shift] = {name: roc_auc(base[name], fn(frames)) for name, fn in scorers.items()}
+        sets.update(1)
+    sets.close()
     return table

@@ -26,6 +26,7 @@ from spn_torch.lane.datasets import LaneData, load_lane_data
 from spn_torch.lane.ood import calibrate_ood
 from spn_torch.lane.policy import NetPolicy, SPNPolicy, export_policy, policy_metadata, update_metadata
 from spn_torch.lane.preprocess import Preprocess
+from spn_torch.lane.progress import Steps, bar
 
 
 class ConfigError(ValueError):
@@ -56,8 +57,9 @@ def preprocess_frames(pre: Preprocess, frames: np.ndarray, batch: int = 2048) ->
     return torch.cat(out) if out else torch.zeros(0, CLASS_VAR, dtype=torch.long)
 
 
-def measure_latency(policy: torch.nn.Module, frame: np.ndarray, repeats: int) -> float:
-    """Median milliseconds per single-frame call of the scripted ``policy`` on one thread."""
+def measure_latency(policy: torch.nn.Module, frame: np.ndarray, repeats: int, progress: bool = False) -> float:
+    """Median milliseconds per single-frame call of the scripted ``policy`` on one thread
+    (``progress``: a bar over the calls when they take more than a second)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -67,7 +69,7 @@ def measure_latency(policy: torch.nn.Module, frame: np.ndarray, repeats: int) ->
         with torch.inference_mode():
             for _ in range(10):
                 scripted(x)
-            for _ in range(max(1, repeats)):
+            for _ in bar(range(max(1, repeats)), "timing single-frame calls", "call", enabled=progress):
                 t0 = time.perf_counter()
                 scripted(x)
                 times.append(time.perf_counter() - t0)
@@ -177,11 +179,12 @@ def train_baseline(cfg: Mapping[str, Any], data: LaneData, pre: Preprocess, metr
     return policy
 
 
-def predict(policy: torch.nn.Module, frames: np.ndarray, batch: int = 256) -> np.ndarray:
-    """Action probabilities ``(n, 3)`` of ``policy`` on ``frames`` ``(n, 45, 80, 3)``."""
+def predict(policy: torch.nn.Module, frames: np.ndarray, batch: int = 256, progress: bool = False) -> np.ndarray:
+    """Action probabilities ``(n, 3)`` of ``policy`` on ``frames`` ``(n, 45, 80, 3)`` (``progress``:
+    a bar over the batches when they take more than a second)."""
     outs = []
     with torch.inference_mode():
-        for i in range(0, len(frames), batch):
+        for i in bar(range(0, len(frames), batch), "predicting", "batch", enabled=progress):
             outs.append(policy(torch.from_numpy(np.ascontiguousarray(frames[i : i + batch]))).numpy())
     return np.concatenate(outs) if outs else np.zeros((0, NUM_CLASSES))
 
@@ -196,12 +199,17 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
         torch.set_num_threads(int(cfg["threads"]))
     torch.manual_seed(int(cfg.get("seed", 0)))
     metrics: dict[str, Any] = {"status": "running", "config": cfg}
+    steps = Steps(7, "train", enabled=bool(cfg.get("progress", False)))  # a bar naming the step running now
 
+    src = cfg["data"].get("source", "")
+    steps.next(f"rendering {cfg['data'].get('n_train')} training and {cfg['data'].get('n_test')} test frames"
+               if src == "synthetic" else f"loading the {src} data")
     t0 = time.perf_counter()
     data = load_lane_data(cfg["data"])
     metrics["data_seconds"] = time.perf_counter() - t0
     metrics["data"] = data.summary()
     pre = Preprocess(str(cfg["preprocess"]["method"]))
+    steps.next(f"preprocessing ({pre.method})")
     t0 = time.perf_counter()
     levels = {
         "train": preprocess_frames(pre, data.train_frames),
@@ -211,6 +219,7 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     metrics["preprocess_seconds"] = time.perf_counter() - t0
     writer = _writer(run_dir, bool(cfg.get("tensorboard", True)))
     model = cfg["model"]["name"]
+    steps.next(f"learning the {model}")
     if model == "spn":
         policy, graph = train_spn(cfg, data, levels, pre, writer, metrics)
         graph.save(run_dir / "structure.json")
@@ -219,20 +228,27 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     else:
         raise ConfigError(f"model.name: unknown model {model!r} (spn, dfn, cnn)")
 
-    probs = predict(policy, data.test_frames)
+    steps.next(f"evaluating on {len(data.test_labels)} test and {len(data.train_labels)} training frames")
+    progress = bool(cfg.get("progress", False))
+    probs = predict(policy, data.test_frames, progress=progress)
     metrics.update(classification_metrics(probs, data.test_labels))
-    metrics["train_accuracy"] = classification_metrics(predict(policy, data.train_frames), data.train_labels)["accuracy"]
+    train_probs = predict(policy, data.train_frames, progress=progress)
+    metrics["train_accuracy"] = classification_metrics(train_probs, data.train_labels)["accuracy"]
     # the out-of-distribution threshold travels with the policy (docs/probabilistic.md)
     calib = data.valid_frames if len(data.valid_labels) else data.train_frames
+    steps.next("calibrating the out-of-distribution threshold")
     ood = calibrate_ood(policy, calib, float(cfg.get("ood_quantile", 0.01)))
     update_metadata(policy, **ood)
     metrics["ood"] = ood
+    steps.next("exporting policy.pt")
     pt_path, npz_path = export_policy(policy, run_dir / "policy.pt")
     metrics["policy"] = str(pt_path)
     metrics["policy_arrays"] = str(npz_path) if npz_path else None
-    metrics["ms_per_frame"] = measure_latency(policy, data.test_frames[0], int(cfg.get("latency_repeats", 200)))
+    steps.next(f"timing {int(cfg.get('latency_repeats', 200))} single-frame calls")
+    metrics["ms_per_frame"] = measure_latency(policy, data.test_frames[0], int(cfg.get("latency_repeats", 200)), progress)
     metrics["total_seconds"] = time.perf_counter() - start
     metrics["status"] = "ok"
+    steps.close()
     if writer is not None:
         for key in ("accuracy", "ms_per_frame", "train_accuracy"):
             writer.add_scalar(f"final/{key}", metrics[key], 0)

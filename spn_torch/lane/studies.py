@@ -16,6 +16,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from spn_torch.lane.progress import bar, simulate_with_progress
 from spn_torch.lane.render import expert_actions
 from spn_torch.lane.sim import DEVICE_FACTORS, SimConfig, SimResult, run_safe
 from spn_torch.lane.sim_report import write_json, write_line_plot, write_trace_plot
@@ -78,6 +79,21 @@ def collect_models(folders: Sequence[str | Path]) -> tuple[list[Model], list[dic
     return models, skipped
 
 
+def policy_names(paths: Sequence[str]) -> dict[str, str]:
+    """``{name: path}`` for ``policy.pt`` paths (or ``expert``), each named by its training
+    configuration as :func:`collect_models` names it (``learnspn/d/q3_eq@25``: structure, weights,
+    preprocessing @ run folder) when its ``metrics.json`` lies beside it, else by its folder."""
+    names: dict[str, str] = {}
+    for path in paths:
+        p = Path(path)
+        name = p.parent.name if p.name == "policy.pt" else str(path)
+        if p.name == "policy.pt" and (p.parent / "metrics.json").exists():
+            models, _ = collect_models([p.parent])
+            name = models[0].name if models else name
+        names[name if name not in names else f"{name} ({path})"] = path
+    return names
+
+
 def pick_table4_models(models: Sequence[Model]) -> dict[str, tuple[Model, str]]:
     """The paper's three picks from a Table 2 run: ``accurate`` (highest accuracy, slow),
     ``fast`` (lowest ms/frame, less accurate) and ``balanced`` (the knee of the accuracy /
@@ -114,10 +130,13 @@ def _mean_metrics(results: Sequence[SimResult]) -> dict[str, Any]:
     }
 
 
-def drive(policy: Any, track_name: str, latency: Any, seeds: Sequence[int], config: SimConfig = SimConfig()) -> tuple[dict, list[SimResult]]:
-    """Run one policy on one track for several seeds; mean metrics and the results."""
+def drive(policy: Any, track_name: str, latency: Any, seeds: Sequence[int], config: SimConfig = SimConfig(),
+          progress: bool = False) -> tuple[dict, list[SimResult]]:
+    """Run one policy on one track for several seeds; mean metrics and the results
+    (``progress``: a bar over each run's decisions on stderr)."""
     track = load_track(track_name)
-    results = [run_safe(track, policy, latency, config=replace(config, seed=s)) for s in seeds]
+    results = [simulate_with_progress(track, policy, latency, f"{track_name} seed {s}", progress,
+                                      config=replace(config, seed=s)) for s in seeds]
     return _mean_metrics(results), results
 
 
@@ -130,27 +149,33 @@ def _cell(r: Mapping[str, Any]) -> str:
 
 
 def table4(models: Mapping[str, Model], out_dir: str | Path, factor: float = DEVICE_FACTORS["pi3"],
-           tracks: Sequence[str] = PAPER_TRACKS, seeds: Sequence[int] = (0,), config: SimConfig = SimConfig()) -> dict:
+           tracks: Sequence[str] = PAPER_TRACKS, seeds: Sequence[int] = (0,), config: SimConfig = SimConfig(),
+           progress: bool = False) -> dict:
     """The paper's Table 4: each model on each track at ``factor`` x its measured time.
 
-    Writes ``table4.json``, ``table4.md`` and ``trace_<track>.png`` (the models' paths)."""
+    Writes ``table4.json``, ``table4.md`` and ``trace_<track>.png`` (the models' paths);
+    ``progress``: bars over the cells and each run's decisions on stderr."""
     out = Path(out_dir)
     rows, done = [], {}
+    cells = bar(None, "table4", "cell", progress, total=len(tracks) * len({m.path for m in models.values()}), leave=True)
     for track_name in tracks:
         traces, labels = [], []
         for role, model in models.items():
             lat = model.latency(factor)
             key = (model.path, track_name)
             if key not in done:  # one model can fill two roles
-                done[key] = drive(model.path, track_name, lat, seeds, config)
+                cells.set_postfix_str(f"{track_name}: {role}")
+                done[key] = drive(model.path, track_name, lat, seeds, config, progress)
+                cells.update(1)
             summary, results = done[key]
             rows.append({"role": role, "model": model.name, "accuracy": model.accuracy, "ms_per_frame": model.ms_per_frame,
                          "latency_s": lat, "track": track_name, **summary})
             if results[0].ok:
                 traces.append(results[0])
-                labels.append(f"{role} ({lat * 1e3:.0f} ms)")
+                labels.append(f"{role}: {model.name} ({lat * 1e3:.0f} ms)")
         if traces:
             write_trace_plot(traces, load_track(track_name), out / f"trace_{track_name}.png", labels)
+    cells.close()
     lines = ["| model | accuracy % | ms/frame | latency ms | " + " | ".join(f"{t} finished / in lane %" for t in tracks) + " |",
              "|" + "---|" * (4 + len(tracks))]
     for role, model in models.items():
@@ -168,15 +193,20 @@ def table4(models: Mapping[str, Model], out_dir: str | Path, factor: float = DEV
 
 
 def latency_sweep(policies: Mapping[str, Any], latencies: Sequence[float], out_dir: str | Path, track: str = "figure_eight",
-                  seeds: Sequence[int] = (0,), config: SimConfig = SimConfig()) -> dict:
-    """In-lane % against fixed latency for each policy; ``latency_sweep.json`` and ``.png``."""
+                  seeds: Sequence[int] = (0,), config: SimConfig = SimConfig(), progress: bool = False) -> dict:
+    """In-lane % against fixed latency for each policy; ``latency_sweep.json`` and ``.png``
+    (``progress``: bars over the cells and each run's decisions on stderr)."""
     out = Path(out_dir)
     table: dict[str, list[dict]] = {}
+    cells = bar(None, f"latency sweep on {track}", "cell", progress, total=len(policies) * len(latencies), leave=True)
     for name, policy in policies.items():
         table[name] = []
         for lat in latencies:
-            summary, _ = drive(policy, track, float(lat), seeds, config)
+            cells.set_postfix_str(f"{name} at {1e3 * float(lat):.0f} ms")
+            summary, _ = drive(policy, track, float(lat), seeds, config, progress)
             table[name].append({"latency_s": float(lat), **summary})
+            cells.update(1)
+    cells.close()
     series = {n: ([r["latency_s"] * 1e3 for r in rows], [r["in_lane_pct"] for r in rows]) for n, rows in table.items()}
     write_line_plot(series, out / "latency_sweep.png", "latency (ms)", "time in lane (%)", f"Latency sweep on {track}")
     result = {"track": track, "seeds": list(seeds), "latencies": [float(x) for x in latencies], "results": table}
@@ -200,7 +230,7 @@ def choose_model(sweep: Mapping[str, Any], models: Mapping[str, Model], factor: 
     cands = []
     for name, model in models.items():
         res = sweep["results"]
-        rows = res.get(name) or res.get(Path(model.path).parent.name) or res.get(model.path) or []
+        rows = res.get(name) or res.get(model.name) or res.get(Path(model.path).parent.name) or res.get(model.path) or []
         rows = [r for r in rows if r["failed"] < r["runs"]]
         lat = model.latency(f)
         entry = {"model": name, "accuracy": model.accuracy, "latency_s": lat}

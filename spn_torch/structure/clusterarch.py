@@ -18,6 +18,7 @@ into one graph: ``Sum_y P(y) * Product(Indicator(class_var = y), SPN_y)``, class
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass
 
@@ -144,14 +145,17 @@ class RegionGraph:
                 best, best_sim = rid, sim
         return best
 
-    def grow(self, data: np.ndarray, root: int, rng: np.random.Generator, iters: int) -> None:
-        """Split regions top-down on the instances ``data (n, num_vars)`` (explicit stack)."""
+    def grow(self, data: np.ndarray, root: int, rng: np.random.Generator, iters: int, bar=None) -> None:
+        """Split regions top-down on the instances ``data (n, num_vars)`` (explicit stack);
+        ``bar`` (tqdm) ticks once per region split."""
         stack = [root]
         while stack:
             rid = stack.pop()
             scope = self.scopes[rid]
             if scope.size < 2:
                 continue
+            if bar is not None:
+                bar.update(1)
             if scope.size == 2:
                 a, b = scope[:1], scope[1:]
             else:
@@ -191,13 +195,16 @@ def _weights(k: int, cfg: ClusterArchConfig, rng: np.random.Generator) -> np.nda
 
 
 def _build(regions: RegionGraph, root: int, data: np.ndarray, cfg: ClusterArchConfig,
-           rng: np.random.Generator, std_floor: float) -> Node:
-    """Node graph of a region graph; regions are visited by increasing size (children first)."""
+           rng: np.random.Generator, std_floor: float, bar=None) -> Node:
+    """Node graph of a region graph; regions are visited by increasing size (children first);
+    ``bar`` (tqdm) ticks once per region."""
     mean, std = _gaussian_params(data, cfg.gaussians_per_pixel, std_floor)
     nodes: dict[int, list[Node]] = {}
     order = sorted(range(len(regions.scopes)), key=lambda r: regions.scopes[r].size)
     for rid in order:
         scope = regions.scopes[rid]
+        if bar is not None:
+            bar.update(1)
         if scope.size == 1:
             v = int(scope[0])
             nodes[rid] = [Gaussian(v, float(m), float(s)) for m, s in zip(mean[v], std[v])]
@@ -214,7 +221,7 @@ def _build(regions: RegionGraph, root: int, data: np.ndarray, cfg: ClusterArchCo
 
 
 def _learn_one(data: np.ndarray, cfg: ClusterArchConfig, rng: np.random.Generator, std_floor: float,
-               what: str) -> tuple[Node, int, int]:
+               what: str, bar=None) -> tuple[Node, int, int]:
     """Root node of one SPN over all columns of ``data (n, v)``, with region and partition counts."""
     n, v = data.shape
     check_enough_instances(n, cfg.instance_clusters, what)
@@ -230,8 +237,24 @@ def _learn_one(data: np.ndarray, cfg: ClusterArchConfig, rng: np.random.Generato
         rows = labels == c
         if rows.sum() == 0:
             continue
-        regions.grow(data[rows], root, rng, cfg.split_iters)  # each cluster re-splits the root
-    return _build(regions, root, data, cfg, rng, std_floor), len(regions.scopes), sum(map(len, regions.partitions))
+        if bar is not None:
+            bar.set_description_str(f"clusterarch {what}: splitting regions (cluster {c + 1}/{cfg.instance_clusters})")
+        regions.grow(data[rows], root, rng, cfg.split_iters, bar)  # each cluster re-splits the root
+    if bar is not None:
+        bar.set_description_str(f"clusterarch {what}: building nodes")
+    node = _build(regions, root, data, cfg, rng, std_floor, bar)
+    return node, len(regions.scopes), sum(map(len, regions.partitions))
+
+
+def _progress_bar(enabled: bool, spns: int, clusters: int, num_vars: int):
+    """A tqdm bar over region splits and builds: at most ``clusters * (v - 1)`` splits and
+    ``2 v - 1`` regions per SPN; None when not ``enabled``."""
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    per_spn = clusters * max(num_vars - 1, 0) + max(2 * num_vars - 1, 1)
+    return tqdm(total=spns * per_spn, desc="clusterarch", unit=" regions", file=sys.stderr)
 
 
 def learn_cluster_architecture(data: np.ndarray, labels: np.ndarray | None = None, num_classes: int | None = None,
@@ -245,7 +268,7 @@ def learn_cluster_architecture(data: np.ndarray, labels: np.ndarray | None = Non
         num_classes: number of classes (needed with labels).
         config: options; defaults to ``ClusterArchConfig()``.
         seed: seeds the clusterings and the random weights.
-        progress: print one line per class.
+        progress: a tqdm bar (stderr) over the regions split and built, per class.
     Returns:
         a :class:`LearnResult`; with labels its graph has ``num_vars + 1`` variables, the class
         being the last one (an indicator leaf per class), otherwise ``num_vars``.
@@ -264,8 +287,9 @@ def _learn(data: np.ndarray, labels: np.ndarray | None, num_classes: int | None,
     std_floor = cfg.min_std * (value_range if value_range > 0 else 1.0)
     rng = np.random.default_rng(seed)
     regions = partitions = 0
+    bar = _progress_bar(progress, (1 if labels is None else num_classes or 1), cfg.instance_clusters, v)
     if labels is None:
-        root, regions, partitions = _learn_one(x, cfg, rng, std_floor, "data")
+        root, regions, partitions = _learn_one(x, cfg, rng, std_floor, "data", bar)
         if not isinstance(root, (Sum, Product)):
             root = Product([root])
         num_vars = v
@@ -275,16 +299,20 @@ def _learn(data: np.ndarray, labels: np.ndarray | None, num_classes: int | None,
         y = check_labels(labels, n, num_classes)
         children: list[Node] = []
         for c in range(num_classes):
-            node, r, p = _learn_one(x[y == c], cfg, rng, std_floor, f"class {c}")
+            node, r, p = _learn_one(x[y == c], cfg, rng, std_floor, f"class {c + 1}/{num_classes}", bar)
             regions, partitions = regions + r, partitions + p
             children.append(Product([Indicator(v, c, num_classes, name=f"class={c}"), node]))
-            if progress:
-                print(f"clusterarch: class {c}: {int((y == c).sum())} instances, {r} regions", flush=True)
         prior = np.bincount(y, minlength=num_classes) / n
         root = Sum(children, prior, name="class prior")
         num_vars = v + 1
+    if bar is not None:
+        bar.set_description_str("clusterarch: validating the graph")
     graph = Graph(root, num_vars=num_vars)
     graph.validate()
+    if bar is not None:
+        bar.total = bar.n  # the split count was an upper bound (regions reused across clusters)
+        bar.set_description_str("clusterarch")
+        bar.close()
     seconds = time.perf_counter() - start
     stats = graph.stats().as_dict()
     stats.update(learn_seconds=seconds, regions=regions, partitions=partitions)
