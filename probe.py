@@ -40,7 +40,8 @@ class Run:
         self.policy, self.meta = load_policy(self.folder / "policy.pt")
         self.metrics = json.loads((self.folder / "metrics.json").read_text())
         self.model = str(self.meta.get("model", "?"))
-        self.label = self.model if self.model != "spn" else f"spn-{self.meta.get('weights', '?')}"
+        parts = ([self.meta.get("structure"), self.meta.get("weights")] if self.model == "spn" else [self.model])
+        self.label = "/".join(str(p) for p in parts + [self.meta.get("preprocess")] if p)  # learnspn/s/binarize
         self.is_spn = hasattr(self.policy, "log_evidence")
 
     def data(self):
@@ -98,15 +99,13 @@ def probe(spn_dir: str, cnn_dir: str | None = None, extra: List[str] = (), n: in
                         for kind in ("random", "block")}
 
     # ---- calibration
-    steps.next("calibration" + (f" (regenerating the frames of {len(extra)} more runs)" if extra else ""))
+    others = [Run(folder) for folder in extra] + ([cnn] if cnn is not None else [])
+    steps.next("calibration" + (f" (regenerating the test frames of {len(others)} more runs)" if others else ""))
     preds = {run.label: (predict(run.policy, test_x), test_y)}
-    for folder in extra:
-        other = Run(folder)
-        ox, oy = _limit(other.data().test_frames, other.data().test_labels, n)
+    for other in others:
+        other_data = other.data()
+        ox, oy = _limit(other_data.test_frames, other_data.test_labels, n)
         preds[other.label] = (predict(other.policy, ox), oy)
-    if cnn is not None:
-        cx, cy = _limit(cnn.data().test_frames, cnn.data().test_labels, n)
-        preds[cnn.label] = (predict(cnn.policy, cx), cy)
     out["calibration"] = calibration.calibration_report(preds)
     (run.folder / "probe").mkdir(exist_ok=True)
     out["reliability_png"] = str(calibration.reliability_diagram(preds, run.folder / "probe" / "reliability.png"))

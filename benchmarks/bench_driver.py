@@ -3,9 +3,12 @@
     python benchmarks/bench_driver.py [--decisions 200] [--policy policy.pt --policy policy.npz]
 
 Without ``--policy`` it builds a random SPN policy (q4, 3 mixture components over 3601
-variables) with the test helper and measures both runtimes. Reports, per runtime: the
-policy's own time on one frame (direct ``predict`` calls), the loop's latency from frame
-taken to command sent, and the loop overhead (latency minus policy time, per decision).
+variables) with the test helper and measures both runtimes. Reports, per runtime, medians
+over the decisions of one driver run: the policy's own time inside the loop (``policy_ms`` of
+the decision log), the loop's latency from frame taken to command sent (which contains the
+policy time), the overhead (latency minus policy time, per decision; median and p99), the
+wall time per decision of the whole run, and that minus the policy time. All figures come from
+the same run, so the policy time can never exceed the latency it is part of.
 """
 
 from __future__ import annotations
@@ -58,12 +61,8 @@ class Rows:
 def bench(path: Path, decisions: int) -> dict:
     policy = load_policy(path)
     x = MemorySource().frames[:1, ::2, ::2].copy()
-    for _ in range(10):
+    for _ in range(10):  # warm-up outside the timed run
         policy.predict(x)
-    t0 = time.perf_counter()
-    for _ in range(decisions):
-        policy.predict(x)
-    direct = (time.perf_counter() - t0) / decisions * 1e3
     sock = FakeSock()
     drive = MotorDrive(nxt.locator.find(backends=[FakeBackend(sock)], config=None))
     rows = Rows()
@@ -76,9 +75,10 @@ def bench(path: Path, decisions: int) -> dict:
     lat = np.array([r["latency_ms"] for r in rows.rows])
     pol = np.array([r["policy_ms"] for r in rows.rows])
     over = lat - pol
-    return {"runtime": policy.runtime, "policy_direct_ms": direct, "latency_median_ms": float(np.median(lat)),
+    policy_ms = float(np.median(pol))
+    return {"runtime": policy.runtime, "policy_median_ms": policy_ms, "latency_median_ms": float(np.median(lat)),
             "overhead_median_ms": float(np.median(over)), "overhead_p99_ms": float(np.percentile(over, 99)),
-            "loop_wall_ms": wall, "loop_wall_overhead_ms": wall - direct, "commands": len(sock.sent)}
+            "loop_wall_ms": wall, "loop_wall_overhead_ms": wall - policy_ms, "commands": len(sock.sent)}
 
 
 def main() -> None:
@@ -96,7 +96,7 @@ def main() -> None:
           f"{'loop ms/decision':>17} {'loop - policy':>14}")
     for path in paths:
         r = bench(path, args.decisions)
-        print(f"{r['runtime']:8} {r['policy_direct_ms']:10.3f} {r['latency_median_ms']:11.3f} "
+        print(f"{r['runtime']:8} {r['policy_median_ms']:10.3f} {r['latency_median_ms']:11.3f} "
               f"{r['overhead_median_ms']:10.3f} / {r['overhead_p99_ms']:9.3f} {r['loop_wall_ms']:17.3f} "
               f"{r['loop_wall_overhead_ms']:14.3f}")
 

@@ -1,7 +1,10 @@
 # @package _global_
-# The paper's Table 2: {LearnSPN, clustering architecture} x {g, d, s} x 15 preprocessings,
-# 500/500 protocol. Run: python train.py -m experiment=table2
-# After the sweep, the Table2 callback writes table2.md, table2.csv and table2.png into the sweep folder.
+# The paper's Table 2: {LearnSPN, clustering architecture} x {hd, d, s} x 15 preprocessings,
+# 500/500 protocol (90 cells). The paper's g/d columns are its gradient-descent variants; here
+# hd = discriminative hard GD, d = discriminative soft GD, s = no optimization (docs/pipeline.md).
+# Run: python train.py -m experiment=table2
+# After the sweep, SweepTablesCallback writes table2.md, table2.csv, table3.md and
+# accuracy_vs_latency.png into the sweep folder (and the progress callback cells.md).
 defaults:
   - override /model: spn
 

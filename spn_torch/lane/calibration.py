@@ -84,7 +84,9 @@ def reliability_diagram(predictions: Mapping[str, tuple[np.ndarray, np.ndarray]]
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7, loc="upper left")
-    ax.set_title("reliability of P(action | frame)")
+    sizes = sorted({len(labels) for _, labels in predictions.values()})
+    ax.set_title(f"reliability of P(action | frame)\n({bins} confidence bins, "
+                 f"{'/'.join(map(str, sizes))} test frames)", fontsize=10)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path)

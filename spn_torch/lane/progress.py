@@ -1,8 +1,9 @@
 """Progress bars and "wrote ..." lines for the command-line tools (probe.py, simulate.py, sweeps).
 
-Bars are tqdm bars on stderr, so stdout keeps only results. ``enabled=False`` (the tools'
-``--no-progress``, ``progress=false`` in training) switches a bar off, and so does the
-environment variable ``TQDM_DISABLE=1`` for every bar of the project. :func:`report_written`
+Bars are tqdm bars on stderr, so stdout keeps only results; they are drawn on a terminal only.
+``enabled=False`` (the tools' ``--no-progress``, ``progress=false`` in training) switches
+them off, and so does the environment variable ``TQDM_DISABLE=1`` for every bar of the
+project. :func:`report_written`
 prints what a command wrote, one ``wrote PATH`` line per file or folder, on stdout.
 """
 
@@ -27,9 +28,18 @@ def bar(iterable: Iterable | None = None, desc: str = "", unit: str = "it", enab
         total: float | None = None, leave: bool = False, delay: float = 1.0, **kw: Any) -> tqdm:
     """A tqdm bar on stderr (over ``iterable``, or updated by hand up to ``total``) that appears
     once its job has taken ``delay`` seconds (quick jobs stay quiet) and is cleared when done
-    unless ``leave``; a no-op when not ``enabled`` or ``TQDM_DISABLE=1``."""
+    unless ``leave``; a no-op when not ``enabled``, ``TQDM_DISABLE=1``, or stderr is not a
+    terminal (a log file or a pipe gets the step lines of :class:`Steps`, not redrawn bars)."""
     return tqdm(iterable, total=total, desc=desc, unit=unit, leave=leave, file=sys.stderr, delay=delay,
-                disable=(not enabled) or bars_disabled_by_env(), dynamic_ncols=True, **kw)
+                disable=(not enabled) or bars_disabled_by_env() or not _stderr_is_terminal(),
+                dynamic_ncols=True, **kw)
+
+
+def _stderr_is_terminal() -> bool:
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):
+        return False
 
 
 class Steps:
@@ -129,7 +139,7 @@ def simulate_with_progress(track: Any, policy: Any, latency: Any, desc: str, ena
     cfg = kw.get("config", SimConfig())
     robot = kw.get("robot")
     latency = Latency.parse(latency)
-    if not enabled or bars_disabled_by_env():
+    if not enabled or bars_disabled_by_env() or not _stderr_is_terminal():
         return run_safe(track, policy, latency, **kw)
     try:
         loaded = load_sim_policy(policy, track)

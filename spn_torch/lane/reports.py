@@ -78,28 +78,45 @@ def table3_markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def scatter_plot(rows: list[dict[str, Any]], path: Path) -> None:
-    """Accuracy against latency, one marker per run."""
+def scatter_plot(rows: list[dict[str, Any]], path: Path, title: str = "Table 2: accuracy against latency") -> None:
+    """Accuracy against latency, one marker per run, coloured by model (structure and weights)
+    and labelled with its preprocessing (the paper's symbols: B, Q4, E+Q3, ...)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     ok = [r for r in rows if r["status"] == "ok"]
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(8, 5.2))
     groups = sorted({(r["structure"], r["weights"]) for r in ok})
     for g in groups:
         sel = [r for r in ok if (r["structure"], r["weights"]) == g]
-        ax.scatter([r["ms_per_frame"] for r in sel], [100 * r["accuracy"] for r in sel], label=" ".join(filter(None, g)))
+        xs, ys = [r["ms_per_frame"] for r in sel], [100 * r["accuracy"] for r in sel]
+        dots = ax.scatter(xs, ys, s=22, label=_model_label(*g))
+        for r, x, y in zip(sel, xs, ys):
+            ax.annotate(PAPER_SYMBOL.get(r["preprocess"], r["preprocess"]), (x, y), xytext=(3, 2),
+                        textcoords="offset points", fontsize=6.5, color=dots.get_facecolor()[0])
     ax.set_xscale("log")
-    ax.set_xlabel("ms per frame (one thread, log scale)")
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:g}" if f"{v:.0e}"[0] in "2468" else ""))
+    ax.tick_params(axis="x", which="minor", labelsize=7)
+    ax.set_xlabel("milliseconds per frame of the exported policy (one thread, log scale)")
     ax.set_ylabel("test accuracy (%)")
-    ax.grid(alpha=0.3)
+    ax.set_title(f"{title}\n(labels: preprocessing; \u2205 raw, B binarized, Qn n-bit quantized, E equalized)",
+                 fontsize=10)
+    ax.grid(alpha=0.3, which="both")
     if groups:
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, title="model", title_fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _model_label(structure: str, weights: str) -> str:
+    names = {"learnspn": "LearnSPN", "learnspn_dbscan": "LearnSPN (DBSCAN)", "clusterarch": "clustering arch.",
+             "dfn": "DFN", "cnn": "CNN"}
+    return " ".join(filter(None, (names.get(structure, structure), weights)))
 
 
 def write_sweep_tables(sweep_dir: str | Path) -> list[Path]:

@@ -147,7 +147,8 @@ class SweepWatcher:
     def stop(self) -> str:
         """Stop watching, take the last cells in, write ``cells.md``; returns the table."""
         self._stop.set()
-        self._thread.join(timeout=5.0)
+        if self._thread.ident is not None:
+            self._thread.join(timeout=5.0)
         self.poll()
         table = cells_table(list(self.rows.values()), self.keys, self.total)
         (self.sweep_dir / "cells.md").write_text(table)
