@@ -208,7 +208,9 @@ def latency_sweep(policies: Mapping[str, Any], latencies: Sequence[float], out_d
             cells.update(1)
     cells.close()
     series = {n: ([r["latency_s"] * 1e3 for r in rows], [r["in_lane_pct"] for r in rows]) for n, rows in table.items()}
-    write_line_plot(series, out / "latency_sweep.png", "latency (ms)", "time in lane (%)", f"Latency sweep on {track}")
+    write_line_plot(series, out / "latency_sweep.png", "decision latency (ms)", "time in lane (%)",
+                    f"Time in lane against decision latency on {track} (seed{'s' if len(seeds) > 1 else ''} "
+                    f"{', '.join(map(str, seeds))})")
     result = {"track": track, "seeds": list(seeds), "latencies": [float(x) for x in latencies], "results": table}
     write_json(out / "latency_sweep.json", result)
     lines = ["| policy | " + " | ".join(f"{1e3 * x:.0f} ms" for x in latencies) + " |", "|" + "---|" * (len(latencies) + 1)]
