@@ -146,7 +146,8 @@ def cmd_dagger(a: argparse.Namespace) -> int:
     cfg = train_config(overrides, preprocess=a.preprocess, structure=a.structure, weights=a.weights, model=a.model)
     sim = SimConfig(appearance="sample", max_time=a.max_time)
     res = dagger(cfg, a.out, track=a.track, iterations=a.iterations, latency=a.latency_s,
-                 collect_seeds=_seeds(a.collect_seeds), eval_seeds=_seeds(a.eval_seeds), config=sim)
+                 collect_seeds=_seeds(a.collect_seeds), eval_seeds=_seeds(a.eval_seeds), config=sim,
+                 progress=not a.no_progress)
     print(res["markdown"])
     _report_written(a.out, started)
     return 0
@@ -205,6 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--collect-seeds", default="10,11")
     d.add_argument("--eval-seeds", default="0,1")
     d.add_argument("--out", default="sim_dagger")
+    d.add_argument("--no-progress", action="store_true", help="no progress lines and bars on stderr")
     d.set_defaults(func=cmd_dagger)
     return p
 

@@ -41,6 +41,8 @@ def main(cfg: DictConfig) -> float | None:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     plain = OmegaConf.to_container(cfg, resolve=True)
     sweeping = HydraConfig.get().mode == RunMode.MULTIRUN
+    if sweeping:  # parallel cells drawing bars would garble the terminal; SweepProgressCallback reports cells
+        plain["progress"] = False
     fail_fast = cfg.get("fail_fast")
     fail_fast = (not sweeping) if fail_fast is None else bool(fail_fast)
     try:

@@ -208,3 +208,17 @@ def test_probe_names_models_and_reports_what_it_wrote(trained_run, capsys, monke
     assert "learnspn/s/binarize log P(x)" in res["ood_auc"]["dark"]
     assert probe.written(res) == [f"wrote {out / 'probe.json'}", f"wrote {out / 'probe' / 'reliability.png'}"]
     assert (out / "probe.json").is_file() and (out / "probe" / "reliability.png").is_file()
+
+
+def test_sweep_callback_with_and_without_sweeper_params(tmp_path, capsys) -> None:
+    from omegaconf import OmegaConf
+
+    for i, sweeper in enumerate(({}, {"params": {"weights": "hd,s"}})):
+        cfg = OmegaConf.create({"hydra": {"sweeper": sweeper, "overrides": {"task": ["preprocess=q2,q4"]},
+                                          "sweep": {"dir": str(tmp_path / str(i))}}})
+        cb = sweep_progress.SweepProgressCallback()
+        cb.on_multirun_start(cfg)
+        assert cb.watcher.total == 2 * (i + 1)
+        cb.on_multirun_end(cfg)
+        assert f"0 cells finished of {2 * (i + 1)}" in (tmp_path / str(i) / "cells.md").read_text()
+    assert "wrote " in capsys.readouterr().out

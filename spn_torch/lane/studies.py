@@ -298,12 +298,16 @@ def collect_states(policy: str, track_name: str, latency: float, seeds: Sequence
 
 
 def dagger(cfg: Mapping[str, Any], out_dir: str | Path, track: str = "mountain", iterations: int = 2, latency: float = 0.0,
-           collect_seeds: Sequence[int] = (10, 11), eval_seeds: Sequence[int] = (0, 1), config: SimConfig = SimConfig(appearance="sample")) -> dict:
+           collect_seeds: Sequence[int] = (10, 11), eval_seeds: Sequence[int] = (0, 1), config: SimConfig = SimConfig(appearance="sample"),
+           progress: bool = False) -> dict:
     """Dataset aggregation: train, drive on ``track``, label the visited frames with the
     expert, add them to the training set, retrain (``iterations`` times); evaluate each policy.
 
     Aggregated sets are written with :func:`write_npy_dataset` and trained with ``data=npy``.
-    Writes ``dagger.json`` / ``dagger.md`` into ``out_dir``."""
+    Writes ``dagger.json`` / ``dagger.md`` into ``out_dir``. ``progress``: a line per step and
+    bars over each run's decisions on stderr."""
+    from spn_torch.lane.progress import Steps
+
     from spn_torch.lane.data import write_npy_dataset
     from spn_torch.lane.datasets import load_lane_data
     from spn_torch.lane.pipeline import run
@@ -313,16 +317,20 @@ def dagger(cfg: Mapping[str, Any], out_dir: str | Path, track: str = "mountain",
     x, y = data.train_frames, data.train_labels
     run_cfg = dict(cfg)
     history = []
+    steps = Steps(3 * iterations + 2, "dagger", progress)
     for it in range(iterations + 1):
         run_dir = out / f"iter{it}"
+        steps.next(f"iteration {it}: training on {len(y)} frames into {run_dir}")
         metrics = run(run_cfg, run_dir)
         policy = str(run_dir / "policy.pt")
-        summary, results = drive(policy, track, latency, eval_seeds, config)
+        steps.next(f"iteration {it}: driving {track} with seeds {list(eval_seeds)}")
+        summary, results = drive(policy, track, latency, eval_seeds, config, progress)
         history.append({"iteration": it, "n_train": int(len(y)), "accuracy": metrics.get("accuracy"), **summary})
         if results and results[0].ok:
             write_trace_plot([results[0]], load_track(track), run_dir / f"trace_{track}.png")
         if it == iterations:
             break
+        steps.next(f"iteration {it}: collecting the frames the policy sees, labelled by the expert")
         fx, fy = collect_states(policy, track, latency, [s + 100 * it for s in collect_seeds], config)
         x, y = np.concatenate([x, fx]), np.concatenate([y, fy])
         data_dir = out / f"data{it + 1}"

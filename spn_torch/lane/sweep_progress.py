@@ -10,7 +10,9 @@ process: each time a cell's ``metrics.json`` appears it prints one line on stder
 That works with any launcher (joblib's worker processes, a cluster) because it only reads the
 folders the runs write. When the sweep ends it prints the table of cells (overrides, status,
 accuracy, ms per frame, seconds) and writes it to ``cells.md`` in the sweep folder. Switch it
-off with ``~hydra.callbacks.sweep_progress`` on the command line.
+off with ``~hydra.callbacks.sweep_progress`` on the command line. The cells themselves run
+without step lines and bars (``train.py`` sets ``progress=false`` in a sweep): two cells
+drawing at once would garble the terminal.
 """
 
 from __future__ import annotations
@@ -173,7 +175,8 @@ try:  # the callback needs Hydra; the functions above do not
         def on_multirun_start(self, config: Any, **kwargs: Any) -> None:
             from omegaconf import OmegaConf
 
-            params = OmegaConf.to_container(config.hydra.sweeper.get("params") or {}, resolve=False) or {}
+            params = config.hydra.sweeper.get("params")
+            params = OmegaConf.to_container(params, resolve=False) if params is not None else {}
             cells = planned_cells({str(k): str(v) for k, v in params.items()}, list(config.hydra.overrides.task))
             sweep_dir = Path(config.hydra.sweep.dir)
             sweep_dir.mkdir(parents=True, exist_ok=True)
