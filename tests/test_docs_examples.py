@@ -1,7 +1,8 @@
 """Every example marked in docs/ runs as written, so the guides cannot drift from the code.
 
 Convention (also in docs/contributing.md): a fenced ``bash`` or ``python`` block whose
-previous line is the HTML comment ``<!-- example -->`` is an example. Markdown renderers hide
+previous line is the HTML comment ``<!-- example -->``, at the start of the line, is an example
+(an indented one is text, e.g. in a code block that shows the convention). Markdown renderers hide
 the comment; this test finds every such block in ``docs/**/*.md``, so marking a block in any
 guide adds it here with no change to this file. The blocks of one guide run in the order they
 appear, in one shared scratch folder, so a later block may use what an earlier one wrote:
@@ -32,7 +33,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 DOCS = REPO / "docs"
 MARKER = "<!-- example -->"
-FENCE = re.compile(r"^```(\w+)\s*$")
+FENCE = re.compile(r"^```(\w+)$")
 LANGS = ("bash", "python")
 TIMEOUT_S = 180
 
@@ -42,20 +43,24 @@ def examples(path: Path) -> list[tuple[int, str, str]]:
     lines = path.read_text().splitlines()
     found = []
     for i, line in enumerate(lines):
-        if line.strip() != MARKER:
+        if line.rstrip() != MARKER:  # at the start of the line: an indented one is text showing the convention
             continue
-        fence = FENCE.match(lines[i + 1].strip()) if i + 1 < len(lines) else None
+        fence = FENCE.match(lines[i + 1].rstrip()) if i + 1 < len(lines) else None
         if fence is None or fence.group(1) not in LANGS:
-            raise ValueError(f"{path.relative_to(REPO)}:{i + 1}: {MARKER} must be followed by a ```bash or ```python fence")
-        end = next((j for j in range(i + 2, len(lines)) if lines[j].strip() == "```"), None)
+            raise ValueError(f"{_where(path)}:{i + 1}: {MARKER} must be followed by a ```bash or ```python fence")
+        end = next((j for j in range(i + 2, len(lines)) if lines[j].rstrip() == "```"), None)
         if end is None:
-            raise ValueError(f"{path.relative_to(REPO)}:{i + 2}: the example's fence is never closed")
+            raise ValueError(f"{_where(path)}:{i + 2}: the example's fence is never closed")
         found.append((i + 2, fence.group(1), "\n".join(lines[i + 2:end]) + "\n"))
     return found
 
 
+def _where(path: Path) -> str:
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
+
+
 def guides() -> list[Path]:
-    return sorted(p for p in DOCS.rglob("*.md") if MARKER in p.read_text())
+    return sorted(p for p in DOCS.rglob("*.md") if any(line.rstrip() == MARKER for line in p.read_text().splitlines()))
 
 
 def test_marker_is_used() -> None:
@@ -89,6 +94,11 @@ def test_examples_parser(tmp_path: Path) -> None:
     doc.write_text("text\n<!-- example -->\n```bash\necho one\n```\n\n```bash\necho unmarked\n```\n"
                    "<!-- example -->\n```python\nprint(2)\n```\n")
     assert examples(doc) == [(3, "bash", "echo one\n"), (11, "python", "print(2)\n")]
+    doc.write_text("    <!-- example -->\n    ```bash\n    echo shown, not run\n    ```\n")
+    assert examples(doc) == []
     doc.write_text("<!-- example -->\n```json\n{}\n```\n")
     with pytest.raises(ValueError, match="must be followed by"):
+        examples(doc)
+    doc.write_text("<!-- example -->\n```bash\necho never closed\n")
+    with pytest.raises(ValueError, match="never closed"):
         examples(doc)
