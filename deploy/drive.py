@@ -127,6 +127,9 @@ def run(args: argparse.Namespace, backends: list | None = None, extension=None) 
     summary = f"stopped: {driver.reason} after {driver.decisions} decisions (exit {int(code)} {code.name})"
     if driver.labelled:
         summary += f"; agreement with recorded labels {driver.agree}/{driver.labelled} = {driver.agree / driver.labelled:.1%}"
+    written = [p for p in (args.log, args.overlay_video) if p]
+    if written:
+        summary += f"; wrote {', '.join(written)}"
     print(summary, file=sys.stderr)
     return int(code)
 
