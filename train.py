@@ -23,7 +23,11 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from spn_torch.lane.pipeline import run, write_metrics
+from spn_torch.lane.data import DataError
+from spn_torch.lane.pipeline import ConfigError, run, write_metrics
+
+#: exit status of a single run stopped by a bad configuration field or bad input data
+BAD_INPUT_EXIT = 2
 
 log = logging.getLogger("train")
 
@@ -54,6 +58,9 @@ def main(cfg: DictConfig) -> float | None:
     except Exception as err:  # a failed run records why; a sweep goes on
         write_metrics(run_dir, {"status": "failed", "error": f"{type(err).__name__}: {err}",
                                 "traceback": traceback.format_exc(), "config": plain})
+        if fail_fast and isinstance(err, (ConfigError, DataError)):  # the user's input: its message is the report
+            log.error("%s (traceback in %s)", err, run_dir / "metrics.json")
+            sys.exit(BAD_INPUT_EXIT)
         log.error("run failed: %s: %s", type(err).__name__, err)
         if fail_fast:
             raise

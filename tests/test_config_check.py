@@ -1,6 +1,9 @@
 """Training-side input errors are named up front (issue 13, item 11): keys, types, counts, splits."""
 
+import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +17,8 @@ from spn_torch.lane.datasets import load_lane_data
 from spn_torch.lane.pipeline import ConfigError, run
 from spn_torch.lane.render import make_dataset
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+REPO = Path(__file__).resolve().parents[1]
+CONFIGS = REPO / "configs"
 
 
 def composed(*overrides: str) -> dict:
@@ -92,3 +96,13 @@ def test_recording_with_no_test_frames_is_named(shared_dir) -> None:
         load_lane_data(cfg)
     with pytest.raises(DataError, match=r"data\.test_fraction must be a number in \[0, 1\), got 'x'"):
         load_lane_data({**cfg, "test_fraction": "x"})
+
+
+def test_train_py_reports_a_bad_field_in_one_line_and_exits_2(tmp_path) -> None:
+    res = subprocess.run([sys.executable, "train.py", "data.n_train=-5", f"hydra.run.dir={tmp_path / 'run'}"],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2, res.stderr[-2000:]
+    text = res.stdout + res.stderr
+    assert "data.n_train must be >= 0, got -5" in text and "Traceback" not in text
+    saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert saved["status"] == "failed" and "ConfigError" in saved["error"] and "Traceback" in saved["traceback"]
