@@ -31,6 +31,7 @@ def compose_cfg(overrides: list[str]) -> dict:
 TINY = [
     "data.n_train=150", "data.n_test=60", "data.tracks=3", "preprocess=binarize",
     "structure.min_instances=60", "weights.epochs=2", "progress=false", "latency_repeats=5",
+    "closed_loop.tracks=[square]", "closed_loop.heldout_kinds=[polygon]", "closed_loop.distance_m=0.4",
 ]
 
 
@@ -88,6 +89,10 @@ def test_tiny_run_writes_metrics_and_policy(tiny_run) -> None:
     assert (run_dir / "policy.pt").is_file() and (run_dir / "policy.npz").is_file()
     assert (run_dir / "structure.json").is_file()
     assert any((run_dir / "tensorboard").iterdir())
+    closed = saved["closed_loop"]  # the exported policy driven on a paper and a held-out track at pi3 latency
+    assert closed["status"] == "ok", closed
+    assert set(closed["tracks"]) == {"square", "polygon:0"} and 0.0 <= closed["score"] <= 1.0
+    assert closed["latency_s"] == pytest.approx(4.0 * saved["ms_per_frame"] / 1e3)
 
 
 def test_policy_loads_in_a_fresh_process_without_the_project(tiny_run, tmp_path) -> None:

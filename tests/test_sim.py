@@ -8,69 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from torch import Tensor, nn
 
-from spn_torch.lane.sim import (ExpertPolicy, Latency, PolicyError, RobotConfig, SimConfig, SlowPolicy, TorchPolicy,
+from sim_policies import Brightness, Constant, Raises, WrongShape, save
+from spn_torch.lane.sim import (ExpertPolicy, Latency, PolicyError, RobotConfig, RuntimePolicy, SimConfig, SlowPolicy,
                                 run_safe, simulate)
 from spn_torch.lane.sim_report import overlay_frame, write_run_report
 from spn_torch.lane.sim_tracks import load_track, track_from_pieces
 from spn_torch.lane.studies import Model, choose_model, latency_sweep, pick_table4_models
-
-
-class Constant(nn.Module):
-    """Always the same probabilities (e.g. always UP)."""
-
-    def __init__(self, probs: list[float]) -> None:
-        super().__init__()
-        self.register_buffer("probs", torch.tensor([probs], dtype=torch.float32))
-        self.metadata: str = json.dumps({"model": "constant"})
-
-    def forward(self, frames: Tensor) -> Tensor:
-        return self.probs.expand(frames.shape[0], self.probs.shape[1])
-
-
-class Brightness(nn.Module):
-    """Steers toward the darker image half (depends on the frame, so on the rendering seed)."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.metadata: str = json.dumps({"model": "brightness"})
-
-    def forward(self, frames: Tensor) -> Tensor:
-        g = frames.to(torch.float32).mean(dim=3)[:, 25:, :]
-        left, right = g[:, :, :40].mean(dim=(1, 2)), g[:, :, 40:].mean(dim=(1, 2))
-        return torch.softmax(torch.stack([torch.zeros_like(left), (right - left) / 5, (left - right) / 5], 1), dim=1)
-
-
-class Raises(nn.Module):
-    """Answers UP, then raises from the ``after``-th call on."""
-
-    def __init__(self, after: int) -> None:
-        super().__init__()
-        self.after = after
-        self.calls = 0
-        self.metadata: str = json.dumps({"model": "raises"})
-
-    def forward(self, frames: Tensor) -> Tensor:
-        self.calls += 1
-        if self.calls >= self.after:
-            raise RuntimeError("sensor exploded")
-        return torch.tensor([[1.0, 0.0, 0.0]]).expand(frames.shape[0], 3)
-
-
-class WrongShape(nn.Module):
-    def __init__(self) -> None:
-        super().__init__()
-        self.metadata: str = "{}"
-
-    def forward(self, frames: Tensor) -> Tensor:
-        return torch.ones(frames.shape[0], 2)
-
-
-def save(module: nn.Module, path: Path) -> str:
-    scripted = torch.jit.script(module.eval())
-    torch.jit.save(scripted, str(path), _extra_files={"metadata.json": module.metadata})
-    return str(path)
 
 
 @pytest.mark.parametrize("name", ["square", "figure_eight", "mountain"])
@@ -139,8 +83,10 @@ def test_distribution_latency_is_seeded(tmp_path):
     "make, message",
     [
         (lambda p: str(p / "missing.pt"), "cannot load policy"),
-        (lambda p: save(WrongShape(), p / "w.pt"), "returned shape (1, 2)"),
+        (lambda p: save(WrongShape(), p / "w.pt"), "returned 2 values"),
         (lambda p: save(Constant([float("nan"), 0.0, 0.0]), p / "n.pt"), "non-finite"),
+        (lambda p: save(Constant([5.0, -3.0, -1.0]), p / "logits.pt"), "not probabilities"),
+        (lambda p: save(Constant([0.5, 0.2, 0.2]), p / "sum.pt"), "is not 1"),
         (lambda p: save(Raises(after=5), p / "r.pt"), "sensor exploded"),
     ],
 )
@@ -214,11 +160,15 @@ def test_report_video_and_trace(tmp_path):
     assert img.shape == (45 * 4 + 60, 320, 3) and img.dtype == np.uint8
 
 
-def test_torch_policy_load_error_is_policy_error(tmp_path):
+def test_policy_file_load_error_is_policy_error(tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_text("not a zip")
     with pytest.raises(PolicyError, match="bad.pt"):
-        TorchPolicy.load(bad)
+        RuntimePolicy.load(bad)
+    no_meta = tmp_path / "nometa.pt"
+    torch.jit.save(torch.jit.script(Brightness()), str(no_meta), _extra_files={"metadata.json": "{}"})
+    with pytest.raises(PolicyError, match="nometa.pt.*schema"):
+        RuntimePolicy.load(no_meta)
 
 
 def test_decision_function_and_speed_are_pluggable():
@@ -229,10 +179,10 @@ def test_decision_function_and_speed_are_pluggable():
 
     def always_left_half_speed(probs, log_px, state, config):
         calls.append((probs.copy(), log_px, state, config))
-        return Command(1, speed=0.5, reason="test"), (state or 0) + 1
+        return Command(1, 0.5, "test", 1.0, False), state + 1
 
     sim = Simulation(track, ExpertPolicy(track), 0.1, SimConfig(max_time=2.0), decide=always_left_half_speed,
-                     decide_config={"floor": 0.4})
+                     decide_config={"floor": 0.4}, decide_state=0)
     r = sim.run()
     full = simulate(track, ExpertPolicy(track), 0.1, SimConfig(max_time=2.0)).metrics
     assert r.metrics["action_counts"] == [0, len(calls), 0] and calls[-1][2] == len(calls) - 1

@@ -21,7 +21,9 @@ from deploy.spec import NUM_ACTIONS as NUM_CLASSES
 from spn_torch.compile import compile_graph
 from spn_torch.logspace import LOG_ZERO
 from spn_torch.lane.baselines import NETS, NetTrainConfig, train_net
+from spn_torch.lane.closed_loop import closed_loop_metrics
 from spn_torch.lane.config_check import check_config
+from spn_torch.lane.dagger import dagger_metrics
 from spn_torch.lane.datasets import LaneData, load_lane_data
 from spn_torch.lane.ood import calibrate_ood
 from spn_torch.lane.policy import NetPolicy, SPNPolicy, export_policy, policy_metadata, update_metadata
@@ -231,6 +233,8 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     metrics["policy"] = str(pt_path)
     metrics["policy_arrays"] = str(npz_path) if npz_path else None
     metrics["ms_per_frame"] = measure_latency(policy, data.test_frames[0], int(cfg.get("latency_repeats", 200)))
+    metrics["closed_loop"] = closed_loop_metrics(pt_path, cfg, metrics["ms_per_frame"], writer)
+    metrics.update(dagger_metrics(cfg, data, run_dir, metrics, writer, train=run))
     metrics["total_seconds"] = time.perf_counter() - start
     metrics["status"] = "ok"
     if writer is not None:

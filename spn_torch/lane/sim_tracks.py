@@ -173,3 +173,13 @@ def load_track(spec: str | Path | Mapping[str, Any] | Track) -> Track:
     names = sorted(TRACKS) + sorted(ALIASES) + ["random:SEED", "world:SEED"] + [f"{k}:SEED" for k in KINDS] + [
         "path/to/track.json"]
     raise ValueError(f"unknown track {text!r}; expected one of {names}")
+
+
+def sharpest_turn_s(track: Track, window: float = 0.3, step: float = 0.02) -> float:
+    """Arc length (m) where the centreline turns most within ``window`` metres (the middle of
+    that window): the hardest corner of a track, e.g. for short runs that must contain it."""
+    s = np.arange(0.0, track.length, step)
+    heading = track.pose_at(s)[:, 2]
+    k = max(1, int(round(window / step)))
+    turn = np.abs(np.angle(np.exp(1j * (np.roll(heading, -k) - heading))))
+    return float((s[int(np.argmax(turn))] + window / 2) % track.length)

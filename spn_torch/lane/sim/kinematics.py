@@ -64,16 +64,19 @@ def integrate(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:
 
 
 class Kinematics:
-    """Moves a pose by a command: the action's twist scaled by the command's speed (in [0, 1])."""
+    """Moves a pose by a command: the action's twist times the command's ``scale`` (in [0, 1]).
+
+    Scaling both wheel speeds by one factor keeps every action's turning radius: a slowed
+    robot drives the same arcs, only slower (0 stops it)."""
 
     def __init__(self, robot: RobotConfig) -> None:
         self.robot = robot
         self.twists = robot.twists()
         self.top_speed = float(np.abs(self.twists[:, 0]).max())  # m/s, fastest forward speed
 
-    def move(self, pose: np.ndarray, action: int, speed: float, dt: float) -> tuple[np.ndarray, float]:
+    def move(self, pose: np.ndarray, action: int, scale: float, dt: float) -> tuple[np.ndarray, float]:
         """Pose ``(3,)`` after ``dt`` seconds and the path length driven (m)."""
         v, w = self.twists[action]
-        if speed != 1.0:
-            v, w = v * speed, w * speed
+        if scale != 1.0:
+            v, w = v * scale, w * scale
         return integrate(pose, v, w, dt), abs(v) * dt

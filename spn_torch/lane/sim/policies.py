@@ -1,7 +1,12 @@
-"""Drivers the simulator can run: the expert, a TorchScript ``policy.pt``, a slowed wrapper.
+"""Drivers the simulator can run: the expert, a policy file (``policy.pt`` or ``policy.npz``), a
+slowed wrapper.
 
 A policy answers ``(1, 3)`` probabilities of UP, LEFT, RIGHT for one frame (and the true pose,
-which only the expert reads).
+which only the expert reads); :meth:`SimPolicy.answer` adds log P(frame) where the policy has it
+(SPN policies), for the decision rule's out-of-distribution gate. Policy files are loaded by
+the robot's own loader, :func:`deploy.runtime.load_policy`, so the simulator drives exactly
+what the robot would run, with either runtime. Every failure is a :class:`PolicyError` (the
+robot driver's class) naming the policy.
 """
 
 from __future__ import annotations
@@ -12,23 +17,32 @@ from typing import Any
 
 import numpy as np
 
+from deploy.driver import PolicyError
+from deploy.runtime import load_policy
+from deploy.spec import PolicyFormatError
 from spn_torch.lane.world.expert import expert_actions
 from spn_torch.lane.world.track import Track
 
-
-class PolicyError(RuntimeError):
-    """A policy failed to load, raised, timed out or returned a bad answer; the message says which."""
+__all__ = ["ExpertPolicy", "PolicyError", "RuntimePolicy", "SimPolicy", "SlowPolicy", "load_sim_policy"]
 
 
 class SimPolicy:
-    """A driver: ``__call__(frames uint8 (1, 45, 80, 3) or None, poses (1, 3)) -> (1, 3)`` probs."""
+    """A driver: ``__call__(frames uint8 (1, 45, 80, 3) or None, poses (1, 3)) -> (1, 3)`` probs.
+
+    ``has_evidence``: :meth:`answer` can also give log P(frame) ``(1,)``.
+    """
 
     name: str = "policy"
     needs_frame: bool = True
+    has_evidence: bool = False
     metadata: dict[str, Any] = {}
 
     def __call__(self, frames: np.ndarray | None, poses: np.ndarray) -> np.ndarray:
         raise NotImplementedError
+
+    def answer(self, frames: np.ndarray | None, poses: np.ndarray, evidence: bool) -> tuple[Any, Any]:
+        """``(probs (1, 3), log P(frame) (1,) or None)``; the evidence only when asked for and known."""
+        return self(frames, poses), None
 
 
 class ExpertPolicy(SimPolicy):
@@ -46,29 +60,33 @@ class ExpertPolicy(SimPolicy):
         return np.eye(3)[a]
 
 
-class TorchPolicy(SimPolicy):
-    """A TorchScript ``policy.pt`` driven as it is: uint8 BGR frames in, probabilities out."""
+class RuntimePolicy(SimPolicy):
+    """A policy file run by the robot's runtime (:func:`deploy.runtime.load_policy`): TorchScript
+    ``.pt`` or numpy ``.npz``; uint8 BGR frames in, probabilities (and log P(frame)) out."""
 
-    def __init__(self, module: Any, metadata: dict[str, Any], name: str = "policy") -> None:
-        self.module, self.metadata, self.name = module, metadata, name
+    def __init__(self, runtime: Any, name: str = "policy") -> None:
+        self.runtime, self.name = runtime, name
+        self.metadata = dict(getattr(runtime, "metadata", {}) or {})
+        self.has_evidence = bool(getattr(runtime, "has_evidence", hasattr(runtime, "predict_with_evidence")))
 
     @classmethod
-    def load(cls, path: str | Path) -> "TorchPolicy":
-        from spn_torch.lane.policy import load_policy
-
+    def load(cls, path: str | Path, threads: int | None = None) -> "RuntimePolicy":
+        """Load ``path``; ``threads`` sets torch's thread count for a ``.pt`` (None: leave it).
+        A missing, corrupt or mismatched file is a :class:`PolicyError` naming it."""
         try:
-            module, meta = load_policy(path)
-        except Exception as exc:  # noqa: BLE001 - any load failure is reported the same way
-            raise PolicyError(f"{path}: cannot load policy ({type(exc).__name__}: {exc})") from None
-        name = Path(path).parent.name if Path(path).name == "policy.pt" else Path(path).stem
-        return cls(module, meta, name=name)
+            runtime = load_policy(path, threads=threads)
+        except PolicyFormatError as exc:
+            raise PolicyError(f"{path}: cannot load policy ({exc})") from None
+        p = Path(path)
+        return cls(runtime, name=p.parent.name if p.stem == "policy" and p.parent.name else p.stem)
 
     def __call__(self, frames: np.ndarray | None, poses: np.ndarray) -> np.ndarray:
-        import torch
+        return self.runtime.predict(frames)
 
-        with torch.inference_mode():
-            out = self.module(torch.from_numpy(np.ascontiguousarray(frames)))
-        return out.detach().cpu().numpy() if hasattr(out, "detach") else np.asarray(out)
+    def answer(self, frames: np.ndarray | None, poses: np.ndarray, evidence: bool) -> tuple[Any, Any]:
+        if evidence and self.has_evidence:
+            return self.runtime.predict_with_evidence(frames)
+        return self.runtime.predict(frames), None
 
 
 class SlowPolicy(SimPolicy):
@@ -77,26 +95,22 @@ class SlowPolicy(SimPolicy):
     def __init__(self, inner: SimPolicy, delay: float) -> None:
         self.inner, self.delay = inner, delay
         self.name, self.needs_frame, self.metadata = f"{inner.name}+{delay * 1e3:.0f}ms", inner.needs_frame, inner.metadata
+        self.has_evidence = inner.has_evidence
 
     def __call__(self, frames: np.ndarray | None, poses: np.ndarray) -> np.ndarray:
         time.sleep(self.delay)
         return self.inner(frames, poses)
 
-
-def check_probs(out: Any, name: str) -> np.ndarray:
-    """``(3,)`` float probabilities from a policy answer, or :class:`PolicyError`."""
-    arr = np.asarray(out, dtype=np.float64)
-    if arr.shape != (1, 3):
-        raise PolicyError(f"policy {name!r} returned shape {tuple(arr.shape)}, expected (1, 3) probabilities")
-    if not np.all(np.isfinite(arr)):
-        raise PolicyError(f"policy {name!r} returned non-finite values {arr[0].tolist()}")
-    return arr[0]
+    def answer(self, frames: np.ndarray | None, poses: np.ndarray, evidence: bool) -> tuple[Any, Any]:
+        time.sleep(self.delay)
+        return self.inner.answer(frames, poses, evidence)
 
 
-def load_sim_policy(spec: str | SimPolicy, track: Track) -> SimPolicy:
-    """``"expert"`` or a ``policy.pt`` path -> a :class:`SimPolicy` (:class:`PolicyError` if it fails)."""
+def load_sim_policy(spec: str | Path | SimPolicy, track: Track, threads: int | None = None) -> SimPolicy:
+    """``"expert"``, a ``policy.pt`` / ``policy.npz`` path or a :class:`SimPolicy` -> a
+    :class:`SimPolicy` (:class:`PolicyError` if it cannot be loaded)."""
     if isinstance(spec, SimPolicy):
         return spec
     if str(spec) == "expert":
         return ExpertPolicy(track)
-    return TorchPolicy.load(spec)
+    return RuntimePolicy.load(spec, threads=threads)

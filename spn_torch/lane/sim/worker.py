@@ -9,14 +9,15 @@ from typing import Any
 
 import numpy as np
 
-from spn_torch.lane.sim.policies import PolicyError, SimPolicy, check_probs
+from spn_torch.lane.sim.policies import PolicyError, SimPolicy
 
 
 class PolicyWorker:
     """Runs a policy in its own thread; ``decide`` sends one frame through a queue and waits.
 
     Each answer comes with the call's real compute time (seconds). An exception in the policy
-    or no answer within ``timeout`` seconds becomes a :class:`PolicyError`.
+    or no answer within ``timeout`` seconds becomes a :class:`PolicyError`; the answer itself
+    is checked by the decision rule (:func:`deploy.decision.check_probs`).
     """
 
     def __init__(self, policy: SimPolicy, timeout: float = 60.0) -> None:
@@ -33,21 +34,23 @@ class PolicyWorker:
                 return
             t0 = time.perf_counter()
             try:
-                out: Any = self.policy(*item)
+                out: Any = self.policy.answer(*item)
             except Exception as exc:  # noqa: BLE001 - forwarded to the simulator thread
                 out = exc
             self._out.put((out, time.perf_counter() - t0))
 
-    def decide(self, frame: np.ndarray | None, pose: np.ndarray) -> tuple[np.ndarray, float]:
-        """``frame`` ``(45, 80, 3)`` uint8 (or None), ``pose`` ``(3,)`` -> (probs ``(3,)``, seconds)."""
-        self._in.put((None if frame is None else frame[None], pose[None]))
+    def ask(self, frame: np.ndarray | None, pose: np.ndarray, evidence: bool = False) -> tuple[Any, float | None, float]:
+        """``frame`` ``(45, 80, 3)`` uint8 (or None), ``pose`` ``(3,)`` -> (the policy's answer,
+        as it gave it, for ``(1, 3)`` probabilities; log P(frame) or None; real seconds)."""
+        self._in.put((None if frame is None else frame[None], pose[None], evidence))
         try:
             out, seconds = self._out.get(timeout=self.timeout)
         except queue.Empty:
             raise PolicyError(f"policy {self.policy.name!r} gave no answer within {self.timeout:g} s") from None
         if isinstance(out, Exception):
             raise PolicyError(f"policy {self.policy.name!r} raised {type(out).__name__}: {out}")
-        return check_probs(out, self.policy.name), seconds
+        probs, log_px = out
+        return probs, _first(log_px, self.policy.name), seconds
 
     def close(self) -> None:
         try:
@@ -56,7 +59,18 @@ class PolicyWorker:
             pass  # a hung policy: the daemon thread dies with the process
 
 
-def calibrate(worker: PolicyWorker, frame: np.ndarray | None, pose: np.ndarray, calls: int) -> float:
+def _first(log_px: Any, name: str) -> float | None:
+    """log P(frame) of the one frame, or None; an answer that is not one number is a :class:`PolicyError`."""
+    if log_px is None:
+        return None
+    arr = np.asarray(log_px, dtype=np.float64).reshape(-1)
+    if arr.shape != (1,):
+        raise PolicyError(f"policy {name!r} returned {arr.size} values of log P(frame) for one frame")
+    return float(arr[0])
+
+
+def calibrate(worker: PolicyWorker, frame: np.ndarray | None, pose: np.ndarray, calls: int,
+              evidence: bool = False) -> float:
     """Median real seconds of ``calls`` policy calls on one frame (after 3 warm-up calls)."""
-    times = [worker.decide(frame, pose)[1] for _ in range(3 + max(1, calls))]
+    times = [worker.ask(frame, pose, evidence)[2] for _ in range(3 + max(1, calls))]
     return float(np.median(times[3:]))

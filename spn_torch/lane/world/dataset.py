@@ -62,11 +62,30 @@ def make_dataset(
             continue
         p, rec = world_poses(tr, len(idx), rng, w)
         poses[idx], recovery[idx] = p, rec
-        labels[idx] = expert_actions(tr, p, lookahead=lookahead, deadband=deadband)
-        apps = [sample_appearance(rng, w, camera) for _ in idx]
-        if overrides:
-            apps = [dataclasses.replace(a, **overrides) for a in apps]
-        frames[idx] = Renderer(tr, camera).render_batch(p, rng, apps)
+        frames[idx], labels[idx] = label_and_render(tr, p, rng, w, camera, overrides, lookahead, deadband)
     if return_info:
         return frames, labels, {"poses": poses, "track_index": which, "recovery": recovery, "tracks": tracks}
     return frames, labels
+
+
+def label_and_render(
+    track: Track,
+    poses: np.ndarray,
+    rng: np.random.Generator,
+    world: WorldConfig | None = None,
+    camera: Camera | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    lookahead: float = 0.25,
+    deadband: float = 0.2,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Frames uint8 ``(n, 45, 80, 3)`` and expert labels int64 ``(n,)`` of ``poses`` ``(n, 3)`` on
+    ``track``: one appearance per frame drawn from ``world`` (default ``WorldConfig()``), as
+    :func:`make_dataset` renders its frames (DAgger relabels the states a policy visited with it)."""
+    w = world or WorldConfig()
+    camera = camera or Camera()
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    labels = expert_actions(track, poses, lookahead=lookahead, deadband=deadband)
+    apps = [sample_appearance(rng, w, camera) for _ in range(len(poses))]
+    if overrides:
+        apps = [dataclasses.replace(a, **overrides) for a in apps]
+    return Renderer(track, camera).render_batch(poses, rng, apps), labels
