@@ -2,10 +2,11 @@
 defaults:
   - _self_
   - data: synthetic
-  - preprocess: q4
-  - structure: learnspn
-  - weights: hd
+  - preprocess: binarize
+  - structure: convspn
+  - weights: d
   - model: spn
+  - augment: default
   - device: pi3         # the target device whose latency the closed-loop score uses (configs/device/)
   - experiment: null
   - override hydra/launcher: joblib
@@ -14,9 +15,10 @@ seed: 0
 progress: true          # progress bars in the terminal
 tensorboard: true       # write TensorBoard logs into the run folder
 latency_repeats: 200    # single-frame calls timed for ms_per_frame (one thread)
-threads: 0              # torch threads for training (0 = torch's default)
+threads: 1              # torch threads for training (0 = torch's default); on the shared 2-core
+                        # machine one thread trained the convspn 2-5x faster than two
 fail_fast: null         # null: raise in single runs, record and continue in sweeps
-ood_quantile: 0.01      # share of training frames below the out-of-distribution threshold
+ood_quantile: 0.01      # share of validation frames below the out-of-distribution threshold
 
 # Closed-loop score in metrics.json (docs/simulator.md, "Closed-loop score"): the exported
 # policy drives these tracks at the device's latency through the robot's decision rule.

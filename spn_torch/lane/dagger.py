@@ -139,7 +139,7 @@ def _inner_config(cfg: Mapping[str, Any], data_dir: Path, n_valid: int) -> dict[
     """The run config retrained on an aggregate written as an npy data set (no nested DAgger)."""
     seed = int(cfg.get("data", {}).get("seed", cfg.get("seed", 0)))
     return {**dict(cfg), "data": {"source": "npy", "dir": str(data_dir), "n_train": None, "n_test": None,
-                                  "n_valid": n_valid, "seed": seed},
+                                  "n_valid": n_valid, "validation_fraction": 0.0, "seed": seed},
             "dagger": {**dict(cfg.get("dagger") or {}), "iterations": 0}, "tensorboard": False, "progress": False}
 
 
