@@ -28,11 +28,12 @@ closed_loop:
   heldout_kinds: [blocks, polygon]           # held-out procedural tracks KIND:SEED (sharp corners)
   heldout_seeds: [0]                         # evaluation seeds < 1000; tune on seeds >= 1000
   seeds: [0]                                 # simulation seeds per track
-  distance_m: 2.0                            # metres per run (null: `laps` whole laps)
+  distance_m: 0.6                            # metres per run (null: `laps` whole laps); 5 runs x 0.6 m add
+                                             # ~13 s to train.py (docs/simulator.md); more in the benchmark
   laps: 1
-  start: zero                                # where runs on `tracks` start: zero (the track's start) or
+  start: sharpest                            # where runs on `tracks` start: zero (the track's start) or
   heldout_start: sharpest                    # sharpest (lead_m before its sharpest turn); held-out runs
-  lead_m: 0.5
+  lead_m: 0.25
   appearance: default                        # default | sample
   timeout_s: 120                             # wall-clock limit of the whole evaluation
   decision: {confidence_floor: 0.0, slow_factor: 0.5, ood_action: ignore, ood_patience: 1}

@@ -14,7 +14,8 @@ from spn_torch.lane.closed_loop import (ClosedLoopConfig, DeviceConfig, closed_l
 from spn_torch.lane.run_settings import SettingsError, settings_from_mapping
 from spn_torch.lane.sim_tracks import load_track, sharpest_turn_s
 
-SMALL = {"tracks": ["square"], "heldout_kinds": ["polygon"], "heldout_seeds": [0], "distance_m": 1.5}
+SMALL = {"tracks": ["square"], "heldout_kinds": ["polygon"], "heldout_seeds": [0], "distance_m": 1.5, "start": "zero",
+         "lead_m": 0.5}
 
 
 def test_device_files_and_latency():
@@ -64,10 +65,20 @@ def test_expert_scores_one_and_the_record_has_every_group():
 
 def test_a_policy_that_misses_the_corner_scores_low(tmp_path):
     up = save(Constant([1.0, 0.0, 0.0]), tmp_path / "up.pt")  # the square's first corner is 1.1 m ahead
-    block = {"tracks": ["square"], "heldout_kinds": [], "distance_m": 2.0}
+    block = {"tracks": ["square"], "heldout_kinds": [], "distance_m": 2.0, "start": "zero"}
     r = closed_loop_metrics(up, {"closed_loop": block, "device": {"name": "pi3"}}, 2.0)
     assert r["status"] == "ok" and r["tracks"]["square"]["finished"] == 0.0 and r["score"] < 0.6
     assert r["latency_s"] == pytest.approx(0.008) and r["heldout"]["runs"] == 0
+
+
+def test_every_default_run_contains_a_corner(tmp_path):
+    """The default runs are short (train.py's cost), so each starts just before its track's
+    sharpest turn: a policy that never steers finishes none of them."""
+    up = save(Constant([1.0, 0.0, 0.0]), tmp_path / "up.pt")
+    r = closed_loop_metrics(up, {"device": {"name": "pi3"}}, 2.0)
+    assert r["status"] == "ok" and len(r["runs"]) == 5, r.get("error")
+    assert [x["finished"] for x in r["runs"]] == [False] * 5 and r["overall"]["finished"] == 0.0
+    assert all(x["start_s"] > 0 for x in r["runs"])
 
 
 @pytest.mark.parametrize("make, block, message", [

@@ -95,11 +95,11 @@ class ClosedLoopConfig:
     heldout_kinds: tuple[str, ...] = ("blocks", "polygon")
     heldout_seeds: tuple[int, ...] = (0,)
     seeds: tuple[int, ...] = (0,)
-    distance_m: float | None = 2.0
+    distance_m: float | None = 0.6
     laps: int = 1
-    start: str = "zero"
+    start: str = "sharpest"
     heldout_start: str = "sharpest"
-    lead_m: float = 0.5
+    lead_m: float = 0.25
     appearance: str = "default"
     timeout_s: float = 120.0
     decision: DecisionConfig = DecisionConfig()
