@@ -7,8 +7,8 @@ Prints: OOD ROC AUC per shift (SPN log P(x) vs max-softmax), accuracy vs occlusi
 (SPN marginalization, SPN mean imputation, CNN zero-filling), ECE per method, and with
 ``--sim`` the Track 2 closed-loop effect of a confidence floor for each policy: the robot's
 rule, :func:`deploy.decision.decide` (argmax action, speed x ``--slow-factor`` while
-max P(action | frame) < floor). It needs a simulator that applies that rule
-(``SimConfig.decision``, see docs/robot.md "One decision rule").
+max P(action | frame) < floor), applied by the simulator through ``SimConfig.decision``
+(docs/simulator.md, "The robot's decision rule").
 """
 
 from __future__ import annotations
@@ -25,21 +25,16 @@ from probe import format_tables, probe  # noqa: E402
 
 def floor_table(policies: list[str], floors: list[float], seeds: int, laps: int, slow_factor: float) -> str:
     """Track 2 (mountain) runs per policy and confidence floor: finished runs, in-lane %, laps."""
-    import dataclasses
-
     from deploy.decision import DecisionConfig
-    from spn_torch.lane.sim import SimConfig, TorchPolicy, simulate
+    from spn_torch.lane.sim import SimConfig, load_sim_policy, simulate
     from spn_torch.lane.sim_tracks import track2
 
-    if "decision" not in {f.name for f in dataclasses.fields(SimConfig)}:
-        raise SystemExit("the simulator does not apply deploy.decision.decide yet (SimConfig has no 'decision' "
-                         "field); see docs/robot.md, 'One decision rule'")
     track = track2()
     lines = [f"Track 2 (mountain), confidence floor: speed x {slow_factor} while max P < floor", "",
              f"| policy | floor | finished ({seeds} seeds) | in lane % | laps |",
              "|---|---|---|---|---|"]
     for path in policies:
-        base = TorchPolicy.load(Path(path) / "policy.pt")
+        base = load_sim_policy(str(Path(path) / "policy.pt"), track)  # the robot's loader (deploy.runtime)
         for floor in floors:
             fin, lane, lap = 0, [], []
             decision = DecisionConfig(confidence_floor=floor, slow_factor=slow_factor)
