@@ -4,6 +4,7 @@
     python simulate.py run --policy expert --track mountain --latency measured*pi3
     python simulate.py sweep --policy runs/a/policy.pt --policy runs/b/policy.pt --latencies 0,0.1,0.2,0.4,0.7
     python simulate.py table4 --runs multirun/2024-01-01/12-00-00 --device pi3
+    python simulate.py choose --runs multirun/... --device pi3        # by the closed-loop score
     python simulate.py choose --runs multirun/... --sweep-json sim_sweep/latency_sweep.json --device pi3
     python simulate.py dagger --track mountain --iterations 2
 
@@ -102,17 +103,20 @@ def cmd_table4(a: argparse.Namespace) -> int:
 
 
 def cmd_choose(a: argparse.Namespace) -> int:
-    from spn_torch.lane.studies import choose_model, device_factor, latency_sweep
+    from spn_torch.lane.studies import choose_model, closed_loop_choice, device_factor, latency_sweep
 
     models, picks = _models(a)
     chosen = {r: m for r, (m, _) in picks.items()} if a.table4_models else {m.name: m for m in models}
-    if a.sweep_json:
+    if not (a.sweep_json or a.latency_sweep):  # the closed-loop score of metrics.json at the device
+        res = closed_loop_choice(chosen, device_factor(a.device or "pi3"), budget=a.budget)
+    elif a.sweep_json:
         sweep = json.loads(Path(a.sweep_json).read_text())
     else:
         lats = [float(x) for x in a.latencies.split(",")]
         sweep = latency_sweep({k: m.path for k, m in chosen.items()}, lats, a.out, track=a.track,
                               seeds=_seeds(a.seeds), config=_configs(a)["config"])
-    res = choose_model(sweep, chosen, factor=device_factor(a.device) if a.device else None, budget=a.budget)
+    if a.sweep_json or a.latency_sweep:
+        res = choose_model(sweep, chosen, factor=device_factor(a.device) if a.device else None, budget=a.budget)
     print(res["why"])
     Path(a.out).mkdir(parents=True, exist_ok=True)
     (Path(a.out) / "choice.json").write_text(json.dumps(res, indent=2))
@@ -164,7 +168,9 @@ def build_parser() -> argparse.ArgumentParser:
             t.add_argument("--tracks", default=",".join(PAPER_TRACKS))
         else:
             t.add_argument("--budget", type=float, default=None, help="latency budget (s)")
-            t.add_argument("--sweep-json", default=None, help="reuse a latency_sweep.json")
+            t.add_argument("--sweep-json", default=None, help="choose by a latency_sweep.json instead of the closed-loop score")
+            t.add_argument("--latency-sweep", action="store_true",
+                           help="choose by a latency sweep on --track (--latencies) instead of the closed-loop score")
             t.add_argument("--latencies", default="0,0.05,0.1,0.2,0.3,0.5,0.7")
             t.add_argument("--track", default="figure_eight")
             t.add_argument("--table4-models", action="store_true", help="only the three Table 4 picks")

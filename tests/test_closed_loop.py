@@ -98,3 +98,17 @@ def test_disabled_and_missing_blocks():
     assert closed_loop_metrics("nowhere.pt", {"closed_loop": {"enabled": False}}, 1.0)["status"] == "disabled"
     r = closed_loop_metrics("nowhere.pt", {}, None)  # defaults: pi3 needs the measured ms/frame
     assert r["status"] == "failed" and "ms/frame" in r["error"]
+
+
+def test_choose_by_closed_loop_score_prefers_the_driver_over_accuracy(tmp_path):
+    from spn_torch.lane.studies import Model, closed_loop_choice
+
+    up = save(Constant([1.0, 0.0, 0.0]), tmp_path / "up.pt")
+    models = {"up": Model("up", up, 0.95, 1.0), "expert": Model("expert", "expert", 0.7, 5.0),
+              "slow": Model("slow", "expert", 0.99, 500.0)}
+    config = settings_from_mapping(ClosedLoopConfig, {"tracks": ["square"], "heldout_kinds": ["polygon"]}, "closed_loop")
+    res = closed_loop_choice(models, 4.0, budget=0.1, config=config)
+    assert res["choice"] == "expert" and "closed-loop score 1.000" in res["why"], res["why"]
+    cands = {c["model"]: c for c in res["candidates"]}
+    assert cands["up"]["closed_loop_score"] < 1.0 and cands["up"]["finished"] == 0.0
+    assert cands["expert"]["latency_s"] == pytest.approx(0.02) and "budget" in cands["slow"]["excluded"]

@@ -130,8 +130,11 @@ def _cell(r: Mapping[str, Any]) -> str:
 
 
 def table4(models: Mapping[str, Model], out_dir: str | Path, factor: float = DEVICE_FACTORS["pi3"],
-           tracks: Sequence[str] = PAPER_TRACKS, seeds: Sequence[int] = (0,), config: SimConfig = SimConfig()) -> dict:
-    """The paper's Table 4: each model on each track at ``factor`` x its measured time.
+           tracks: Sequence[str] = PAPER_TRACKS, seeds: Sequence[int] = (0,), config: SimConfig = SimConfig(),
+           closed_loop: Any = None) -> dict:
+    """The paper's Table 4: each model on each track at ``factor`` x its measured time, plus
+    each pick's closed-loop score (:func:`closed_loop_scores`; ``closed_loop``: a
+    :class:`~spn_torch.lane.closed_loop.ClosedLoopConfig`, None for the defaults, False: none).
 
     Writes ``table4.json``, ``table4.md`` and ``trace_<track>.png`` (the models' paths)."""
     out = Path(out_dir)
@@ -151,20 +154,30 @@ def table4(models: Mapping[str, Model], out_dir: str | Path, factor: float = DEV
                 labels.append(f"{role} ({lat * 1e3:.0f} ms)")
         if traces:
             write_trace_plot(traces, load_track(track_name), out / f"trace_{track_name}.png", labels)
-    lines = ["| model | accuracy % | ms/frame | latency ms | " + " | ".join(f"{t} finished / in lane %" for t in tracks) + " |",
-             "|" + "---|" * (4 + len(tracks))]
+    scores = closed_loop_scores(models, factor, closed_loop) if closed_loop is not False else {}
+    lines = ["| model | accuracy % | ms/frame | latency ms | " + " | ".join(f"{t} finished / in lane %" for t in tracks)
+             + (" | closed-loop score" if scores else "") + " |", "|" + "---|" * (4 + len(tracks) + bool(scores))]
     for role, model in models.items():
         cells = []
         for t in tracks:
             r = next(x for x in rows if x["role"] == role and x["track"] == t)
             cells.append(_cell(r))
         lines.append(f"| {role}: {model.name} | {100 * model.accuracy:.1f} | {model.ms_per_frame:.2f} | "
-                     f"{model.latency(factor) * 1e3:.0f} | " + " | ".join(cells) + " |")
+                     f"{model.latency(factor) * 1e3:.0f} | " + " | ".join(cells)
+                     + (f" | {_score_cell(scores[role])}" if scores else "") + " |")
     md = "# Table 4 (simulated)\n\n" + "\n".join(lines) + f"\n\nDevice factor {factor:g} x measured ms/frame; seeds {list(seeds)}.\n"
     out.mkdir(parents=True, exist_ok=True)
     (out / "table4.md").write_text(md)
-    write_json(out / "table4.json", {"factor": factor, "seeds": list(seeds), "rows": rows})
-    return {"rows": rows, "markdown": md}
+    closed = {role: {k: r.get(k) for k in ("status", "error", "score", "latency_s", "paper", "heldout", "overall", "tracks")}
+              for role, r in scores.items()}
+    write_json(out / "table4.json", {"factor": factor, "seeds": list(seeds), "rows": rows, "closed_loop": closed})
+    return {"rows": rows, "markdown": md, "closed_loop": closed}
+
+
+def _score_cell(r: Mapping[str, Any]) -> str:
+    if r.get("score") is None:
+        return "failed: " + str(r.get("error"))[:60]
+    return f"{r['score']:.3f} ({r['overall']['finished']:.0%} finished)"
 
 
 def latency_sweep(policies: Mapping[str, Any], latencies: Sequence[float], out_dir: str | Path, track: str = "figure_eight",
@@ -222,6 +235,60 @@ def choose_model(sweep: Mapping[str, Any], models: Mapping[str, Model], factor: 
     why = (f"{best['model']} is expected to stay in the lane {best['expected_in_lane_pct']:.1f} % of the time at its "
            f"{best['latency_s'] * 1e3:.0f} ms latency (accuracy {100 * best['accuracy']:.1f} %)"
            + (f"; the others: {others}" if others else "")
+           + "".join(f"; {c['model']} excluded ({c['excluded']})" for c in cands if "excluded" in c))
+    return {"choice": best["model"], "why": why, "candidates": cands}
+
+
+def factor_device(factor: float, name: str | None = None):
+    """The closed-loop score's :class:`~spn_torch.lane.closed_loop.DeviceConfig` of a device
+    ``factor`` times slower than this machine (``simulate.py --device``)."""
+    from spn_torch.lane.closed_loop import DeviceConfig
+
+    return DeviceConfig(name=name or f"x{factor:g}", latency_factor=float(factor))
+
+
+def closed_loop_scores(models: Mapping[str, Model], factor: float, config: Any = None) -> dict[str, dict[str, Any]]:
+    """Each model's closed-loop score (:func:`spn_torch.lane.closed_loop.evaluate`, the score
+    every training run writes to metrics.json) at ``factor`` x its ms/frame: ``{name: record}``.
+    One model filling several roles is driven once."""
+    from spn_torch.lane.closed_loop import ClosedLoopConfig, evaluate
+
+    config = config or ClosedLoopConfig()
+    device, done = factor_device(factor), {}
+    for name, model in models.items():
+        if model.path not in done:
+            done[model.path] = evaluate(model.path, config, device, model.ms_per_frame)
+    return {name: done[model.path] for name, model in models.items()}
+
+
+def closed_loop_choice(models: Mapping[str, Model], factor: float, budget: float | None = None,
+                       config: Any = None) -> dict[str, Any]:
+    """Pick the model with the best closed-loop score at ``factor`` x its ms/frame (then the
+    larger finished fraction, then accuracy); ``budget`` (s) excludes slower models. Returns
+    ``{"choice", "why", "candidates"}`` like :func:`choose_model`."""
+    fits = {n: m for n, m in models.items() if budget is None or m.latency(factor) <= budget}
+    scores = closed_loop_scores(fits, factor, config)
+    cands = []
+    for name, model in models.items():
+        entry = {"model": name, "accuracy": model.accuracy, "latency_s": model.latency(factor)}
+        if name not in fits:
+            entry["excluded"] = f"latency {entry['latency_s'] * 1e3:.0f} ms over the {budget * 1e3:.0f} ms budget"
+        elif scores[name]["score"] is None:
+            entry["excluded"] = f"closed-loop evaluation failed: {scores[name]['error']}"
+        else:
+            r = scores[name]
+            entry.update(closed_loop_score=r["score"], finished=r["overall"]["finished"], closed_loop_status=r["status"],
+                         tracks={k: {"finished": v["finished"], "in_lane": v["in_lane"]} for k, v in r["tracks"].items()})
+        cands.append(entry)
+    ok = [c for c in cands if "excluded" not in c]
+    if not ok:
+        return {"choice": None, "why": "no model fits: " + "; ".join(f"{c['model']}: {c['excluded']}" for c in cands),
+                "candidates": cands}
+    best = max(ok, key=lambda c: (round(c["closed_loop_score"], 3), c["finished"], c["accuracy"]))
+    others = ", ".join(f"{c['model']} {c['closed_loop_score']:.3f} at {c['latency_s'] * 1e3:.0f} ms" for c in ok if c is not best)
+    why = (f"{best['model']} has the best closed-loop score {best['closed_loop_score']:.3f} (finished "
+           f"{best['finished']:.0%} of the runs) at its {best['latency_s'] * 1e3:.0f} ms latency (accuracy "
+           f"{100 * best['accuracy']:.1f} %)" + (f"; the others: {others}" if others else "")
            + "".join(f"; {c['model']} excluded ({c['excluded']})" for c in cands if "excluded" in c))
     return {"choice": best["model"], "why": why, "candidates": cands}
 
