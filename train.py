@@ -13,7 +13,6 @@ others go on.
 
 from __future__ import annotations
 
-import json
 import logging
 import sys
 import traceback
@@ -24,7 +23,11 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from spn_torch.lane.pipeline import run, write_metrics
+from spn_torch.lane.data import DataError
+from spn_torch.lane.pipeline import ConfigError, run, write_metrics
+
+#: exit status of a single run stopped by a bad configuration field or bad input data
+BAD_INPUT_EXIT = 2
 
 log = logging.getLogger("train")
 
@@ -46,6 +49,8 @@ def main(cfg: DictConfig) -> float | None:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     plain = OmegaConf.to_container(cfg, resolve=True)
     sweeping = HydraConfig.get().mode == RunMode.MULTIRUN
+    if sweeping:  # parallel cells drawing bars would garble the terminal; SweepProgressCallback reports cells
+        plain["progress"] = False
     fail_fast = cfg.get("fail_fast")
     fail_fast = (not sweeping) if fail_fast is None else bool(fail_fast)
     try:
@@ -53,13 +58,40 @@ def main(cfg: DictConfig) -> float | None:
     except Exception as err:  # a failed run records why; a sweep goes on
         write_metrics(run_dir, {"status": "failed", "error": f"{type(err).__name__}: {err}",
                                 "traceback": traceback.format_exc(), "config": plain})
+        if fail_fast and isinstance(err, (ConfigError, DataError)):  # the user's input: its message is the report
+            log.error("%s (traceback in %s)", err, run_dir / "metrics.json")
+            sys.exit(BAD_INPUT_EXIT)
         log.error("run failed: %s: %s", type(err).__name__, err)
         if fail_fast:
             raise
         return None
-    log.info(summary_line(metrics))
-    print(json.dumps({k: metrics.get(k) for k in ("accuracy", "ms_per_frame", "total_seconds", "edges", "sum_nodes")}))
+    if sweeping:  # one line per cell; the sweep's own progress and table come from SweepProgressCallback
+        cell = " ".join(HydraConfig.get().overrides.task)
+        log.info("cell %s (%s): %s", HydraConfig.get().job.num, cell, summary_line(metrics))
+    else:
+        log.info(summary_line(metrics))
+        log.info(written_line(run_dir))
     return metrics["accuracy"]
+
+
+def written_line(run_dir: Path) -> str:
+    """Where the run's files are, and how to look at them."""
+    names = [p.name + ("/" if p.is_dir() else "") for p in sorted(run_dir.iterdir()) if not p.name.startswith(".")]
+    line = f"wrote {run_dir}/: {', '.join(names)}"
+    if (run_dir / "tensorboard").is_dir():
+        line += f" (curves: {tensorboard_command()} --logdir {run_dir})"
+    return line
+
+
+def tensorboard_command() -> str:
+    """The ``tensorboard`` script next to this Python (``.venv/bin/tensorboard``), as a user can type it."""
+    script = Path(sys.executable).with_name("tensorboard")
+    if not script.exists():
+        return "tensorboard"
+    try:
+        return str(script.relative_to(Path.cwd()))
+    except ValueError:
+        return str(script)
 
 
 if __name__ == "__main__":

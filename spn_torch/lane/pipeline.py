@@ -32,6 +32,7 @@ from spn_torch.lane.splits import with_validation
 from spn_torch.lane.temperature import calibration_metrics, fit_temperature
 from spn_torch.lane.training import (CLASS_VAR, NUM_CLASSES, ConfigError, dataclass_from, net_config,
                                      spn_test_scores, structure_config, train_baseline, train_spn, weights_config)
+from spn_torch.lane.progress import Steps, bar
 
 __all__ = ["ConfigError", "dataclass_from", "run", "predict", "preprocess_frames", "write_metrics"]
 
@@ -42,8 +43,9 @@ def preprocess_frames(pre: Preprocess, frames: np.ndarray, batch: int = 2048) ->
     return torch.cat(out) if out else torch.zeros(0, CLASS_VAR, dtype=torch.long)
 
 
-def measure_latency(policy: torch.nn.Module, frame: np.ndarray, repeats: int) -> float:
-    """Median milliseconds per single-frame call of the scripted ``policy`` on one thread."""
+def measure_latency(policy: torch.nn.Module, frame: np.ndarray, repeats: int, progress: bool = False) -> float:
+    """Median milliseconds per single-frame call of the scripted ``policy`` on one thread
+    (``progress``: a bar over the calls when they take more than a second)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -53,7 +55,7 @@ def measure_latency(policy: torch.nn.Module, frame: np.ndarray, repeats: int) ->
         with torch.inference_mode():
             for _ in range(10):
                 scripted(x)
-            for _ in range(max(1, repeats)):
+            for _ in bar(range(max(1, repeats)), "timing single-frame calls", "call", enabled=progress):
                 t0 = time.perf_counter()
                 scripted(x)
                 times.append(time.perf_counter() - t0)
@@ -86,11 +88,12 @@ def _writer(run_dir: Path, enabled: bool):
     return SummaryWriter(str(run_dir / "tensorboard"))
 
 
-def predict(policy: torch.nn.Module, frames: np.ndarray, batch: int = 256) -> np.ndarray:
-    """Action probabilities ``(n, 3)`` of ``policy`` on ``frames`` ``(n, 45, 80, 3)``."""
+def predict(policy: torch.nn.Module, frames: np.ndarray, batch: int = 256, progress: bool = False) -> np.ndarray:
+    """Action probabilities ``(n, 3)`` of ``policy`` on ``frames`` ``(n, 45, 80, 3)`` (``progress``:
+    a bar over the batches when they take more than a second)."""
     outs = []
     with torch.inference_mode():
-        for i in range(0, len(frames), batch):
+        for i in bar(range(0, len(frames), batch), "predicting", "batch", enabled=progress):
             outs.append(policy(torch.from_numpy(np.ascontiguousarray(frames[i : i + batch]))).numpy())
     return np.concatenate(outs) if outs else np.zeros((0, NUM_CLASSES))
 
@@ -140,7 +143,11 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     seed = int(cfg.get("seed", 0))
     torch.manual_seed(seed)
     metrics: dict[str, Any] = {"status": "running", "config": cfg}
+    steps = Steps(7, "train", enabled=bool(cfg.get("progress", False)))  # a bar naming the step running now
 
+    src = cfg["data"].get("source", "")
+    steps.next(f"rendering {cfg['data'].get('n_train')} training and {cfg['data'].get('n_test')} test frames"
+               if src == "synthetic" else f"loading the {src} data")
     t0 = time.perf_counter()
     data = load_lane_data(cfg["data"])
     try:
@@ -152,18 +159,23 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     metrics["data"] = data.summary()
     metrics["augment"] = {**aug.to_dict(), "n_train_augmented": int(len(train_labels))}
     pre = Preprocess(str(cfg["preprocess"]["method"]))
+    steps.next(f"preprocessing ({pre.method})")
     t0 = time.perf_counter()
     levels = {"train": preprocess_frames(pre, train_frames), "valid": preprocess_frames(pre, data.valid_frames)}
     labels = {"train": train_labels, "valid": data.valid_labels}
     metrics["preprocess_seconds"] = time.perf_counter() - t0
     writer = _writer(run_dir, bool(cfg.get("tensorboard", True)))
-    if cfg["model"]["name"] == "spn":
+    model = cfg["model"]["name"]
+    steps.next(f"learning the {model}")
+    if model == "spn":
         policy, save_structure = train_spn(cfg, levels, labels, pre, writer, metrics)
         save_structure(run_dir / "structure.json")
         metrics.update(spn_test_scores(policy.spn, preprocess_frames(pre, data.test_frames), data.test_labels))
     else:
         policy = train_baseline(cfg, (train_frames, train_labels), (data.valid_frames, data.valid_labels), pre, metrics)
 
+    progress = bool(cfg.get("progress", False))
+    steps.next(f"calibrating and evaluating on {len(data.test_labels)} test and {len(data.train_labels)} training frames")
     # calibration: a temperature fitted on the validation split, applied inside the policy
     has_val = len(data.valid_labels) > 0
     test_scores = class_scores(policy, data.test_frames)
@@ -171,26 +183,30 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     policy.temperature = float(temperature)
     metrics["calibration"] = calibration_metrics(test_scores, data.test_labels, temperature)
     metrics["calibration"]["fitted_on"] = "validation" if has_val else "none (no validation split)"
-    probs = predict(policy, data.test_frames)
+    probs = predict(policy, data.test_frames, progress=progress)
     metrics.update(classification_metrics(probs, data.test_labels))
-    metrics["train_accuracy"] = classification_metrics(predict(policy, data.train_frames), data.train_labels)["accuracy"]
+    metrics["train_accuracy"] = classification_metrics(predict(policy, data.train_frames, progress=progress), data.train_labels)["accuracy"]
     metrics["validation_accuracy"] = (classification_metrics(predict(policy, data.valid_frames), data.valid_labels)["accuracy"]
                                       if has_val else None)
     # the out-of-distribution threshold travels with the policy (docs/probabilistic.md)
     calib = data.valid_frames if has_val else data.train_frames
+    steps.next("calibrating the out-of-distribution threshold")
     ood = calibrate_ood(policy, calib, float(cfg.get("ood_quantile", 0.01)))
     update_metadata(policy, temperature=float(temperature), **ood)
     metrics["ood"] = ood
+    steps.next("exporting policy.pt")
     pt_path, npz_path = export_policy(policy, run_dir / "policy.pt")
     metrics["policy"] = str(pt_path)
     metrics["policy_arrays"] = str(npz_path) if npz_path else None
     # the latency of the file the robot loads
+    steps.next(f"timing {int(cfg.get('latency_repeats', 200))} single-frame calls")
     metrics["ms_per_frame"] = measure_latency(torch.jit.load(str(pt_path)), data.test_frames[0],
-                                              int(cfg.get("latency_repeats", 200)))
+                                              int(cfg.get("latency_repeats", 200)), progress)
     metrics["closed_loop"] = closed_loop_metrics(pt_path, cfg, metrics["ms_per_frame"], writer)  # never raises
     metrics.update(dagger_metrics(cfg, data, run_dir, metrics, writer, train=run))  # dagger.iterations=0: {}
     metrics["total_seconds"] = time.perf_counter() - start
     metrics["status"] = "ok"
+    steps.close()
     if writer is not None:
         for key in ("accuracy", "ms_per_frame", "train_accuracy"):
             writer.add_scalar(f"final/{key}", metrics[key], 0)
