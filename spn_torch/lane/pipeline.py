@@ -22,6 +22,8 @@ from deploy.spec import ACTIONS
 from spn_torch.lane.augment import augment_config, augment_frames
 from spn_torch.lane.config_check import check_config as check_config_keys
 from spn_torch.lane.baselines import NETS
+from spn_torch.lane.closed_loop import closed_loop_metrics
+from spn_torch.lane.dagger import dagger_metrics
 from spn_torch.lane.datasets import load_lane_data
 from spn_torch.lane.ood import calibrate_ood
 from spn_torch.lane.policy import export_policy, update_metadata
@@ -200,6 +202,8 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     steps.next(f"timing {int(cfg.get('latency_repeats', 200))} single-frame calls")
     metrics["ms_per_frame"] = measure_latency(torch.jit.load(str(pt_path)), data.test_frames[0],
                                               int(cfg.get("latency_repeats", 200)), progress)
+    metrics["closed_loop"] = closed_loop_metrics(pt_path, cfg, metrics["ms_per_frame"], writer)  # never raises
+    metrics.update(dagger_metrics(cfg, data, run_dir, metrics, writer, train=run))  # dagger.iterations=0: {}
     metrics["total_seconds"] = time.perf_counter() - start
     metrics["status"] = "ok"
     steps.close()
