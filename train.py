@@ -40,8 +40,21 @@ def summary_line(m: dict) -> str:
         + (f", validation {val:.3f}" if val is not None else "") + ") | "
         f"ECE {cal.get('ece_raw', float('nan')):.3f} -> {cal.get('ece', float('nan')):.3f} (T {cal.get('temperature', 1.0):.2f}) | "
         f"{m['ms_per_frame']:.3f} ms/frame | structure {m['structure_seconds']:.1f} s, weights {m['weight_seconds']:.1f} s, "
-        f"total {m['total_seconds']:.1f} s | sum nodes {m.get('sum_nodes')}, edges {m['edges']} | {m['policy']}"
+        f"total {m['total_seconds']:.1f} s | sum nodes {m.get('sum_nodes')}, edges {m['edges']}"
+        + closed_loop_part(m.get("closed_loop")) + f" | {m['policy']}"
     )
+
+
+def closed_loop_part(cl: dict | None) -> str:
+    """`` | closed loop ...`` for the summary line: in-lane and finished fractions at the device."""
+    if not cl or cl.get("status") == "disabled":
+        return ""
+    if cl.get("status") != "ok":
+        return f" | closed loop {cl.get('status')}: {cl.get('error')}"
+    overall = cl.get("overall") or {}
+    device = (cl.get("device") or {}).get("name", "?")
+    return (f" | closed loop at {device} ({1000 * cl.get('latency_s', float('nan')):.0f} ms): "
+            f"{overall.get('in_lane', float('nan')):.0%} in lane, {overall.get('finished', float('nan')):.0%} finished")
 
 
 @hydra.main(version_base=None, config_path="configs", config_name="config")

@@ -186,8 +186,9 @@ def test_training_prints_steps_then_one_summary_and_what_it_wrote(trained_run) -
     out, res = trained_run
     text = res.stdout + res.stderr
     steps = [line for line in res.stderr.splitlines() if line.startswith("train [")]
-    assert [re.match(r"train \[(\d)/7 \d\d:\d\d\] \w", s).group(1) for s in steps] == list("1234567")
-    assert "rendering 90 training and 30 test frames" in steps[0] and "timing 5 single-frame calls" in steps[6]
+    assert [re.match(r"train \[(\d)/8 \d\d:\d\d\] \w", s).group(1) for s in steps] == list("12345678")
+    assert "rendering 90 training and 30 test frames" in steps[0] and "timing 5 single-frame calls" in steps[6] and "closed-loop score" in steps[7]
+    assert re.search(r"closed loop at pi3 \(\d+ ms\): \d+% in lane, \d+% finished", text)
     assert text.count("accuracy ") == 1 and '{"accuracy"' not in text  # the summary once, no JSON copy
     wrote = [line for line in text.splitlines() if "wrote " in line]
     assert len(wrote) == 1 and f"wrote {out}/: metrics.json, policy.npz, policy.pt, structure.json, tensorboard/" in wrote[0]

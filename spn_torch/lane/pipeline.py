@@ -143,7 +143,8 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     seed = int(cfg.get("seed", 0))
     torch.manual_seed(seed)
     metrics: dict[str, Any] = {"status": "running", "config": cfg}
-    steps = Steps(7, "train", enabled=bool(cfg.get("progress", False)))  # a bar naming the step running now
+    closed_loop_on = bool((cfg.get("closed_loop") or {}).get("enabled", True))
+    steps = Steps(7 + closed_loop_on, "train", enabled=bool(cfg.get("progress", False)))  # a bar naming the step running now
 
     src = cfg["data"].get("source", "")
     steps.next(f"rendering {cfg['data'].get('n_train')} training and {cfg['data'].get('n_test')} test frames"
@@ -202,6 +203,8 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     steps.next(f"timing {int(cfg.get('latency_repeats', 200))} single-frame calls")
     metrics["ms_per_frame"] = measure_latency(torch.jit.load(str(pt_path)), data.test_frames[0],
                                               int(cfg.get("latency_repeats", 200)), progress)
+    if closed_loop_on:
+        steps.next(f"closed-loop score at the {cfg.get('device', {}).get('name', 'target')} device's latency")
     metrics["closed_loop"] = closed_loop_metrics(pt_path, cfg, metrics["ms_per_frame"], writer)  # never raises
     metrics.update(dagger_metrics(cfg, data, run_dir, metrics, writer, train=run))  # dagger.iterations=0: {}
     metrics["total_seconds"] = time.perf_counter() - start
