@@ -88,4 +88,9 @@ def tensorboard_command() -> str:
 
 
 if __name__ == "__main__":
+    from spn_torch.lane.launchers import missing_launcher_message
+
+    if (missing := missing_launcher_message(sys.argv[1:])) is not None:  # before Hydra's traceback
+        print(missing, file=sys.stderr)
+        sys.exit(2)
     sys.exit(main())

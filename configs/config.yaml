@@ -8,7 +8,7 @@ defaults:
   - model: spn
   - augment: default
   - experiment: null
-  - override hydra/launcher: joblib
+  - override hydra/launcher: one_machine   # joblib, 2 jobs; slurm / submitit_local / ray: docs/cluster.md
 
 seed: 0
 progress: true          # progress bars in the terminal
@@ -27,8 +27,6 @@ hydra:
     subdir: ${hydra:job.num}
   job:
     chdir: false
-  launcher:
-    n_jobs: 2
   callbacks:
     sweep_progress:  # -m sweeps: a line per finished cell, then the table of cells (cells.md)
       _target_: spn_torch.lane.sweep_progress.SweepProgressCallback

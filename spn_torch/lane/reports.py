@@ -1,8 +1,10 @@
 """Tables and plots from a sweep's metrics.json files: the paper's Table 2 layout and Table 3.
 
-``collect_runs(sweep_dir)`` reads every ``*/metrics.json``; :func:`write_sweep_tables` writes
+``collect_runs(sweep_dir)`` reads every cell folder of the sweep at any depth, failed and killed
+cells included (:mod:`spn_torch.lane.collect_cells`); :func:`write_sweep_tables` writes
 ``table2.md``, ``table2.csv``, ``table3.md`` and ``accuracy_vs_latency.png`` into the sweep
-folder. :class:`SweepTablesCallback` runs it at the end of a Hydra multirun.
+folder. :class:`SweepTablesCallback` runs it at the end of a Hydra multirun;
+``python -m spn_torch.lane.collect SWEEP_DIR`` runs it on any sweep folder afterwards.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from spn_torch.lane.collect_cells import find_cell_folders, planned_but_missing, read_cell
 from spn_torch.lane.preprocess import VALID_METHODS
 
 PREPROCESS_ORDER = list(VALID_METHODS)
@@ -20,15 +23,22 @@ PAPER_SYMBOL = {"none": "∅", "binarize": "B", "eq": "E", **{f"q{n}": f"Q{n}" f
 
 
 def collect_runs(sweep_dir: str | Path) -> list[dict[str, Any]]:
-    """One row per run folder: model, structure, weights, preprocess, accuracy, ms/frame, status."""
+    """One row per cell of the sweep folder, at any depth and wherever it ran (joblib, submitit,
+    Ray): model, structure, weights, preprocess, accuracy, ms/frame, status, the reason a failed
+    cell failed, its overrides and scheduler job id. A cell that failed, was killed (no
+    ``metrics.json`` or one still saying ``running``) or never started (planned in
+    ``multirun.yaml``, no folder) is a row with status ``failed``, never dropped
+    (:mod:`spn_torch.lane.collect_cells`)."""
+    sweep_dir = Path(sweep_dir)
+    folders = find_cell_folders(sweep_dir)
     rows = []
-    for path in sorted(Path(sweep_dir).glob("*/metrics.json"), key=lambda p: p.parent.name):
-        m = json.loads(path.read_text())
-        cfg = m.get("config", {})
+    for folder in folders:
+        cell = read_cell(folder)
+        m, cfg = cell["metrics"], cell["config"]
         model = cfg.get("model", {}).get("name", "?")
         rows.append({
-            "run": path.parent.name,
-            "status": m.get("status"),
+            "run": folder.relative_to(sweep_dir).as_posix() if folder != sweep_dir else folder.name,
+            "status": cell["status"],
             "model": model,
             "structure": cfg.get("structure", {}).get("name", "") if model == "spn" else model,
             "weights": cfg.get("weights", {}).get("method", "") if model == "spn" else "",
@@ -38,7 +48,22 @@ def collect_runs(sweep_dir: str | Path) -> list[dict[str, Any]]:
             "edges": m.get("edges"),
             "parameters": m.get("parameters"),
             "total_seconds": m.get("total_seconds"),
-            "error": m.get("error", ""),
+            "error": cell["reason"],
+            "overrides": " ".join(cell["overrides"]),
+            "job_id": cell["job_id"],
+        })
+    for miss in planned_but_missing(sweep_dir, folders):
+        given = dict(str(o).partition("=")[::2] for o in miss["overrides"])
+        model = given.get("model", "spn")
+        rel = miss["sweep"].relative_to(sweep_dir).as_posix()
+        rows.append({
+            "run": f"{'' if rel == '.' else rel + '/'}#{miss['job_num']}", "status": "failed", "model": model,
+            "structure": given.get("structure", "?") if model == "spn" else model,
+            "weights": given.get("weights", "?") if model == "spn" else "", "preprocess": given.get("preprocess", "?"),
+            "accuracy": None, "ms_per_frame": None, "edges": None, "parameters": None, "total_seconds": None,
+            "error": f"never started: job #{miss['job_num']} of the sweep has no cell folder (cancelled, still queued, "
+                     "or its node failed before Hydra started it)",
+            "overrides": " ".join(miss["overrides"]), "job_id": "",
         })
     return rows
 
@@ -56,7 +81,8 @@ def table2_markdown(rows: list[dict[str, Any]]) -> str:
     spn = [r for r in rows if r["model"] == "spn"]
     cols = sorted({(r["structure"], r["weights"]) for r in spn})
     pres = [p for p in PREPROCESS_ORDER if any(r["preprocess"] == p for r in spn)]
-    index = {(r["structure"], r["weights"], r["preprocess"]): r for r in spn}
+    index = {(r["structure"], r["weights"], r["preprocess"]): r for r in spn if r["status"] != "ok"}
+    index.update({(r["structure"], r["weights"], r["preprocess"]): r for r in spn if r["status"] == "ok"})
     head = "| preprocessing | " + " | ".join(f"{s} {w}" for s, w in cols) + " |"
     lines = [head, "|" + "---|" * (len(cols) + 1)]
     for p in pres:
@@ -119,22 +145,39 @@ def _model_label(structure: str, weights: str) -> str:
     return " ".join(filter(None, (names.get(structure, structure), weights)))
 
 
-def write_sweep_tables(sweep_dir: str | Path) -> list[Path]:
-    """Write table2.md/.csv, table3.md and accuracy_vs_latency.png; returns the paths."""
+def failed_markdown(rows: list[dict[str, Any]]) -> str:
+    """The failed cells, each with its reason (empty when every cell succeeded)."""
+    failed = [r for r in rows if r["status"] != "ok"]
+    if not failed:
+        return ""
+    lines = [f"Failed cells ({len(failed)} of {len(rows)}):", "", "| cell | model | preprocessing | reason |", "|---|---|---|---|"]
+    for r in failed:
+        reason = str(r["error"]).replace("|", "/").replace("\n", " ")
+        lines.append(f"| {r['run']} | {_model_label(r['structure'], r['weights'])} | {r['preprocess']} | {reason} |")
+    return "\n".join(lines)
+
+
+def write_sweep_tables(sweep_dir: str | Path, out_dir: str | Path | None = None,
+                       rows: list[dict[str, Any]] | None = None) -> list[Path]:
+    """Write table2.md (with the failed cells and their reasons), table2.csv (every cell),
+    table3.md and accuracy_vs_latency.png into ``out_dir`` (default: the sweep folder); returns the paths."""
     sweep_dir = Path(sweep_dir)
-    rows = collect_runs(sweep_dir)
-    out = []
+    out_dir = Path(out_dir) if out_dir is not None else sweep_dir
+    rows = collect_runs(sweep_dir) if rows is None else rows
+    out: list[Path] = []
     if not rows:
         return out
-    csv_path = sweep_dir / "table2.csv"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    csv_path = out_dir / "table2.csv"
     with csv_path.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    (sweep_dir / "table2.md").write_text(table2_markdown(rows) + "\n")
-    (sweep_dir / "table3.md").write_text(table3_markdown(rows) + "\n")
-    scatter_plot(rows, sweep_dir / "accuracy_vs_latency.png")
-    out += [csv_path, sweep_dir / "table2.md", sweep_dir / "table3.md", sweep_dir / "accuracy_vs_latency.png"]
+    failed = failed_markdown(rows)
+    (out_dir / "table2.md").write_text(table2_markdown(rows) + "\n" + (f"\n{failed}\n" if failed else ""))
+    (out_dir / "table3.md").write_text(table3_markdown(rows) + "\n")
+    scatter_plot(rows, out_dir / "accuracy_vs_latency.png")
+    out += [csv_path, out_dir / "table2.md", out_dir / "table3.md", out_dir / "accuracy_vs_latency.png"]
     return out
 
 
