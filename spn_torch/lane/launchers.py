@@ -59,6 +59,8 @@ def missing_launcher_message(argv: Sequence[str]) -> str | None:
     plugin = LAUNCHERS.get(name or "")
     if plugin is None or plugin_installed(plugin):
         return None
+    alone = "(the submitit launcher alone, without Ray: pip install -e \".[slurm]\")\n" if plugin is SUBMITIT else ""
     return (f"train.py: hydra/launcher={name} needs the Hydra plugin '{plugin.package}', which is not installed.\n"
             f"Install the cluster extra:  pip install -e \".[{plugin.extra}]\"   (or: pip install {plugin.package})\n"
-            f"Without it, sweeps run on this machine with the default launcher (joblib, 2 jobs). See docs/cluster.md.")
+            f"{alone}Without it, sweeps run on this machine with the default launcher (joblib, 2 jobs). "
+            "See docs/cluster.md.")
