@@ -6,15 +6,19 @@ from __future__ import annotations
 import csv
 import importlib.util
 import json
+import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from spn_torch.lane import collect, launchers
-from spn_torch.lane.reports import collect_runs
+from spn_torch.lane.reports import collect_runs, write_sweep_tables
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["structure=learnspn", "weights=s", "data.n_train=60", "data.n_test=20", "data.tracks=3", "augment=none",
@@ -71,34 +75,59 @@ def test_train_py_with_an_uninstalled_launcher_says_what_to_install() -> None:
 # ------------------------------------------------------------------ a real sweep through submitit_local
 @pytest.fixture(scope="module")
 def submitit_sweep(tmp_path_factory) -> Path:
+    """Three tiny cells through submitit_local; cell 2 gets the signal a scheduler sends at the
+    time limit (SIGUSR2 from submitit, --signal=USR2@120 on Slurm) as soon as it has started."""
     if not HAVE_SUBMITIT:
         pytest.skip("hydra-submitit-launcher not installed (pip install -e '.[slurm]')")
     sweep = tmp_path_factory.mktemp("sweep") / "multirun"
-    cmd = [sys.executable, "train.py", "-m", "hydra/launcher=submitit_local", *TINY, "preprocess=binarize,q2",
+    cmd = [sys.executable, "train.py", "-m", "hydra/launcher=submitit_local", *TINY, "preprocess=binarize,q2,q3",
+           "hydra.launcher.timeout_min=10", "+hydra.launcher.max_num_timeout=0",  # past the limit, no requeue
            f"hydra.sweep.dir={sweep}"]
-    res = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        started = sweep / "2" / ".hydra" / "overrides.yaml"  # Hydra writes it just before the run starts
+        deadline = time.time() + 240
+        while not started.is_file() and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.1)
+        job_id = yaml.safe_load((sweep / "2" / ".hydra" / "hydra.yaml").read_text())["hydra"]["job"]["id"]
+        children = Path(f"/proc/{job_id}/task/{job_id}/children").read_text().split()  # the local controller's task
+        assert len(children) == 1 and not (sweep / "2" / "metrics.json").exists()
+        os.kill(int(children[0]), signal.SIGUSR2)
+        out, _ = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-3000:]
     return sweep
 
 
-def test_submitit_local_sweep_runs_both_cells_as_jobs_and_collects(submitit_sweep, tmp_path, capsys) -> None:
+def test_submitit_local_sweep_runs_cells_as_jobs_and_collects(submitit_sweep, tmp_path, capsys) -> None:
     jobs = sorted(p.name for p in (submitit_sweep / ".submitit").iterdir() if p.name != "%j")
-    assert len(jobs) == 2  # one submitit job per cell, each with its logs
-    ids = set()
+    assert len(jobs) == 3  # one submitit job per cell, each with its logs
+    rows = collect_runs(submitit_sweep)
+    assert [r["run"] for r in rows] == ["0", "1", "2"] and sorted(r["job_id"] for r in rows) == jobs
     for cell in ("0", "1"):
         m = json.loads((submitit_sweep / cell / "metrics.json").read_text())
         assert m["status"] == "ok" and 0.0 <= m["accuracy"] <= 1.0
-        ids.add(collect_runs(submitit_sweep)[int(cell)]["job_id"])
-    assert ids == set(jobs)
-    assert collect.main([str(submitit_sweep), "--out", str(tmp_path), "--strict"]) == 0
+    assert collect.main([str(submitit_sweep), "--out", str(tmp_path), "--strict"]) == 1
     out = capsys.readouterr().out
-    assert "2 cells, 2 ok, 0 failed" in out
+    assert "3 cells, 2 ok, 1 failed" in out
     table2 = (tmp_path / "table2.md").read_text()
     for cell, symbol in (("0", "B"), ("1", "Q2")):
         m = json.loads((submitit_sweep / cell / "metrics.json").read_text())
         assert f"| {symbol} | {100 * m['accuracy']:.1f} / {m['ms_per_frame']:.2f} |" in table2
-    assert "Failed cells" not in table2
-    assert len((tmp_path / "table3.md").read_text().splitlines()) == 4  # header, rule, two models
+    assert len((tmp_path / "table3.md").read_text().splitlines()) == 4  # header, rule, the two good cells
+
+
+def test_a_cell_signalled_at_the_time_limit_leaves_metrics_json_with_the_reason(submitit_sweep, tmp_path) -> None:
+    m = json.loads((submitit_sweep / "2" / "metrics.json").read_text())
+    assert m["status"] == "failed" and "UncompletedJobError" in m["error"] and "timed-out" in m["error"]
+    row = collect_runs(submitit_sweep)[2]
+    assert row["status"] == "failed" and row["preprocess"] == "q3"
+    assert row["error"].startswith("killed at the time limit (hydra.launcher.timeout_min)")
+    write_sweep_tables(submitit_sweep, tmp_path)
+    table2 = (tmp_path / "table2.md").read_text()
+    assert "| Q3 | failed |" in table2 and "Failed cells (1 of 3):" in table2 and "killed at the time limit" in table2
 
 
 def test_collector_lists_killed_and_never_started_cells_of_a_copied_submitit_sweep(submitit_sweep, tmp_path, capsys) -> None:
@@ -109,22 +138,22 @@ def test_collector_lists_killed_and_never_started_cells_of_a_copied_submitit_swe
     with (copy / ".submitit" / job / f"{job}_0_log.err").open("a") as fh:
         fh.write(f"slurmstepd: error: *** JOB {job} ON node7 CANCELLED AT 2026-12-16T17:00:00 DUE TO TIME LIMIT ***\n")
     plan = (copy / "multirun.yaml").read_text()
-    assert "- preprocess=binarize,q2\n" in plan
-    (copy / "multirun.yaml").write_text(plan.replace("- preprocess=binarize,q2\n", "- preprocess=binarize,q2,q4\n"))
+    assert "- preprocess=binarize,q2,q3\n" in plan
+    (copy / "multirun.yaml").write_text(plan.replace("- preprocess=binarize,q2,q3\n", "- preprocess=binarize,q2,q3,q4\n"))
 
     assert collect.main([str(copy), "--strict"]) == 1
     out = capsys.readouterr().out
-    assert "3 cells, 1 ok, 2 failed" in out
+    assert "4 cells, 1 ok, 3 failed" in out
     rows = {r["run"]: r for r in csv.DictReader((copy / "table2.csv").open())}
     assert rows["0"]["status"] == "ok"
     assert rows["1"]["status"] == "failed" and "no metrics.json" in rows["1"]["error"]
     assert f"{job}/{job}_0_log.err: slurmstepd: error: *** JOB {job}" in rows["1"]["error"]
     assert "DUE TO TIME LIMIT" in rows["1"]["error"]
-    assert rows["#2"]["status"] == "failed" and rows["#2"]["preprocess"] == "q4"
-    assert rows["#2"]["error"].startswith("never started")
+    assert rows["#3"]["status"] == "failed" and rows["#3"]["preprocess"] == "q4"
+    assert rows["#3"]["error"].startswith("never started")
     table2 = (copy / "table2.md").read_text()
     assert "| Q2 | failed |" in table2 and "| Q4 | failed |" in table2
-    assert "Failed cells (2 of 3):" in table2 and "DUE TO TIME LIMIT" in table2
+    assert "Failed cells (3 of 4):" in table2 and "DUE TO TIME LIMIT" in table2
 
 
 # ------------------------------------------------------------------ the collector on hand-made cells

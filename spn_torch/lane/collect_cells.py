@@ -78,6 +78,8 @@ def read_cell(folder: Path) -> dict[str, Any]:
                 reason = ""
             elif status == "failed":
                 reason = str(metrics.get("error") or "failed without an error message")
+                if "UncompletedJobError" in reason:  # submitit's answer to the scheduler's time-limit signal
+                    reason = f"killed at the time limit (hydra.launcher.timeout_min): {reason}"
             else:
                 reason = f"metrics.json says '{status}': the cell was killed before it finished"
         except (OSError, ValueError) as err:
