@@ -15,6 +15,8 @@ same instances, so the same tests would give the same answer.
 
 from __future__ import annotations
 
+import heapq
+import math
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -87,6 +89,16 @@ class LearnSPNConfig:
             P(x | y) P(y), as the original program's per-class SPNs, inside one joint graph.
         threads: torch / BLAS / OpenMP threads while learning (restored afterwards); the blocks
             are small, and on a shared 2-core machine one thread is several times faster than two.
+        min_instances_fraction: size control that scales with the data: a node with fewer than
+            ``max(min_instances, ceil(min_instances_fraction * n))`` instances is factorized,
+            ``n`` the rows given to :func:`learn_spn` (0: off). The network then stops growing
+            with ``n`` roughly like ``1 / fraction`` leaves of the recursion.
+        max_edges: cap on the graph's edges (None: no cap). Pending nodes are expanded largest
+            first (most instances); a split that could push the finished graph past the cap
+            (its children counted as factorized products) is replaced by a factorized product,
+            so the graph never has more than ``max_edges`` edges.
+        max_sum_nodes: cap on the number of sum nodes (None: no cap); with it reached, nodes are
+            factorized instead of clustered (also largest first).
     """
 
     clustering: str = "kmeans"
@@ -104,6 +116,9 @@ class LearnSPNConfig:
     gtest_dtype: str = "float32"
     class_split: bool = False
     threads: int = 1
+    min_instances_fraction: float = 0.0
+    max_edges: Optional[int] = None
+    max_sum_nodes: Optional[int] = None
 
     def __post_init__(self) -> None:
         if self.clustering not in ("kmeans", "dbscan"):
@@ -132,6 +147,12 @@ class LearnSPNConfig:
             raise ValueError(f"LearnSPNConfig.gtest_block must be >= 1, got {self.gtest_block}")
         if self.threads < 1:
             raise ValueError(f"LearnSPNConfig.threads must be >= 1, got {self.threads}")
+        if isinstance(self.min_instances_fraction, bool) or not 0.0 <= self.min_instances_fraction < 1.0:
+            raise ValueError(f"LearnSPNConfig.min_instances_fraction must lie in [0, 1), got {self.min_instances_fraction!r}")
+        for name in ("max_edges", "max_sum_nodes"):
+            cap = getattr(self, name)
+            if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 1):
+                raise ValueError(f"LearnSPNConfig.{name} must be an integer >= 1 or None (no cap), got {cap!r}")
         if self.gtest_dtype not in _DTYPES:
             raise ValueError(f"LearnSPNConfig.gtest_dtype must be 'float32' or 'float64', got {self.gtest_dtype!r}")
 
@@ -240,7 +261,41 @@ def learn_spn(data: np.ndarray, num_categories: Sequence[int] | np.ndarray | Non
         return _learn_spn(data, num_categories, cfg, seed, progress, class_var)
 
 
-def _class_split(x: np.ndarray, k: np.ndarray, class_var: int, stack: list) -> Node:
+def _factorized_edges(scope_size: int) -> int:
+    """Edges of the factorized product over ``scope_size`` variables (a lone leaf has none)."""
+    return scope_size if scope_size > 1 else 0
+
+
+class _Frontier:
+    """Pending tasks ``(rows, scope, ...)``: a stack (depth first, the learner's own order) or,
+    under a size cap, a heap popping the task with the most instances first, so the budget goes
+    to the nodes with the most data. ``reserved``: edges the pending tasks need at the least
+    (each factorized)."""
+
+    def __init__(self, largest_first: bool) -> None:
+        self.largest_first = largest_first
+        self.items: list = []
+        self.pushed = 0
+        self.reserved = 0
+
+    def append(self, task: tuple) -> None:
+        self.reserved += _factorized_edges(task[1].size)
+        if self.largest_first:
+            heapq.heappush(self.items, (-task[0].size, self.pushed, task))
+        else:
+            self.items.append(task)
+        self.pushed += 1
+
+    def pop(self) -> tuple:
+        task = heapq.heappop(self.items)[2] if self.largest_first else self.items.pop()
+        self.reserved -= _factorized_edges(task[1].size)
+        return task
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+
+def _class_split(x: np.ndarray, k: np.ndarray, class_var: int, stack: _Frontier) -> Node:
     """Root sum over the classes present; pushes one LearnSPN task per class onto ``stack``."""
     labels = x[:, class_var]
     classes = [c for c in range(int(k[class_var])) if np.any(labels == c)]
@@ -270,17 +325,27 @@ def _learn_spn(data: np.ndarray, num_categories: Sequence[int] | np.ndarray | No
     dtype = _DTYPES[cfg.gtest_dtype]
     rng = np.random.default_rng(seed)
     counter = GTestCounter()
-    counts = {"clusterings": 0, "single_cluster": 0, "factorized": 0, "product_splits": 0}
+    counts = {"clusterings": 0, "single_cluster": 0, "factorized": 0, "product_splits": 0, "size_capped": 0}
+    min_instances = max(cfg.min_instances, math.ceil(cfg.min_instances_fraction * n))
+    cap = cfg.max_edges if cfg.max_edges is not None else math.inf
+    sum_cap = cfg.max_sum_nodes if cfg.max_sum_nodes is not None else math.inf
+    min_clusters = cfg.kmeans_clusters if cfg.clustering == "kmeans" else 2
     bar = _progress(progress)
     root: list[Node] = []
     # task: rows, scope (global var ids), depth, parent, child slot, skip the independence test
-    stack: list[tuple[np.ndarray, np.ndarray, int, Node | None, int, bool]] = []
+    stack = _Frontier(largest_first=cfg.max_edges is not None or cfg.max_sum_nodes is not None)
     if cfg.class_split:
         if class_var is None or not 0 <= class_var < v:
             raise StructureInputError(f"class_split needs class_var, a column index below {v}; got {class_var!r}")
         root.append(_class_split(x, k, class_var, stack))
+        built = len(root[0].children) + sum(len(c.children) for c in root[0].children)  # edges of finished nodes
     else:
         stack.append((np.arange(n), np.arange(v), 0, None, 0, False))
+        built = int(v == 1)  # a lone leaf gets a product above it
+    if built + stack.reserved > cap:
+        raise StructureInputError(f"max_edges={cfg.max_edges} is below the {built + stack.reserved} edges of the fully "
+                                  f"factorized model of these {v} variables; raise structure.max_edges")
+    num_sums = 0
     max_depth = 0
     while stack:
         rows, scope, depth, parent, slot, skip_test = stack.pop()
@@ -288,7 +353,8 @@ def _learn_spn(data: np.ndarray, num_categories: Sequence[int] | np.ndarray | No
         node: Node | None = None
         children: list[tuple[np.ndarray, np.ndarray]] = []
         child_skip = False
-        if scope.size == 1 or rows.size < cfg.min_instances or (cfg.max_depth is not None and depth >= cfg.max_depth):
+        spent = built + stack.reserved  # edges the graph will have at the least without this node
+        if scope.size == 1 or rows.size < min_instances or (cfg.max_depth is not None and depth >= cfg.max_depth):
             node = _factorized(x[rows], scope, k, cfg.smoothing)
             counts["factorized"] += scope.size > 1
         else:
@@ -296,23 +362,34 @@ def _learn_spn(data: np.ndarray, num_categories: Sequence[int] | np.ndarray | No
                 xt[torch.from_numpy(rows)][:, torch.from_numpy(scope)], int(k[scope].max()), critical,
                 cfg.gtest_block, dtype, counter,
             )
-            if len(comps) > 1:
+            product_cost = len(comps) + sum(_factorized_edges(c.numel()) for c in comps)
+            # a sum of at least min_clusters children, each at least a factorized product
+            sum_fits = num_sums < sum_cap and spent + min_clusters * (1 + scope.size) <= cap
+            if len(comps) > 1 and spent + product_cost <= cap:
                 counts["product_splits"] += 1
                 node = Product([None] * len(comps))  # type: ignore[list-item]
                 children = [(rows, scope[c.numpy()]) for c in comps]
                 child_skip = True
+            elif len(comps) > 1 or not sum_fits:
+                counts["size_capped"] += 1
+                counts["factorized"] += 1
+                node = _factorized(x[rows], scope, k, cfg.smoothing)
             else:
                 counts["clusterings"] += 1
                 labels = _cluster(x[np.ix_(rows, scope)].astype(np.float64), scale[scope], cfg,
                                   int(rng.integers(2**31 - 1)))
                 sizes = np.bincount(labels)
-                if sizes.size < 2:
-                    counts["single_cluster"] += 1
+                capped = sizes.size >= 2 and spent + sizes.size * (1 + scope.size) > cap
+                counts["size_capped"] += capped
+                if sizes.size < 2 or capped:
+                    counts["single_cluster"] += not capped
                     counts["factorized"] += 1
                     node = _factorized(x[rows], scope, k, cfg.smoothing)
                 else:
+                    num_sums += 1
                     node = Sum([None] * sizes.size, sizes / rows.size)  # type: ignore[list-item]
                     children = [(rows[labels == c], scope) for c in range(sizes.size)]
+        built += len(node.children) if isinstance(node, (Sum, Product)) else 0
         if parent is None:
             root.append(node)
         else:
@@ -328,7 +405,7 @@ def _learn_spn(data: np.ndarray, num_categories: Sequence[int] | np.ndarray | No
     graph.validate()
     seconds = time.perf_counter() - start
     stats = graph.stats().as_dict()
-    stats.update(learn_seconds=seconds, gtests_run=counter.pairs_tested, gtests_pruned=counter.pairs_pruned,
+    stats.update(learn_seconds=seconds, min_instances_used=min_instances, gtests_run=counter.pairs_tested, gtests_pruned=counter.pairs_pruned,
                  gtest_blocks=counter.blocks, **counts)
     return LearnResult(graph, seconds, stats)
 
