@@ -11,7 +11,7 @@
    never held twice; the test split goes through :func:`spn_torch.lane.data.write_npy_dataset`.
    The folder ``<out>/data_<frames>_<test-frames>`` is the npy layout of docs/data.md and is read
    back with :func:`~spn_torch.lane.data.load_npy_split` (checks shape, dtype, labels).
-   ``--reuse`` keeps a folder whose ``render.json`` says it holds the same counts and seed.
+   ``--reuse`` keeps a folder whose ``render.json`` says it holds the same counts, chunk and seed.
 2. **train** (a child process): the main job, :func:`spn_torch.lane.pipeline.run`, with the default
    config composed by Hydra's compose API plus ``data=npy data.dir=<folder> data.n_train=null
    data.n_test=null`` and the ``--set`` overrides (applied last, so they win), into
@@ -199,7 +199,7 @@ def main() -> None:
     date = _dt.datetime.now().strftime("%Y-%m-%d %H:%M")
     meta = folder / "render.json"
     r = json.loads(meta.read_text()) if a.reuse and meta.is_file() else None
-    if r is not None and (r["frames"], r["test_frames"], r["seed"]) != (a.frames, a.test_frames, a.seed):
+    if r is not None and (r["frames"], r["test_frames"], r["seed"], r["chunk"]) != (a.frames, a.test_frames, a.seed, a.chunk):
         r = None
     status = "ok"
     if r is None:
