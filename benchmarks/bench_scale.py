@@ -134,6 +134,7 @@ def _child(args: list[str], timeout: float | None) -> tuple[int, dict | None, fl
     """Run this script's subcommand in a child; ``(exit status, its json result, wall seconds)``."""
     t0 = time.perf_counter()
     res_file = Path(args[args.index("--result") + 1])
+    res_file.parent.mkdir(parents=True, exist_ok=True)
     res_file.unlink(missing_ok=True)
     try:
         rc = subprocess.run([sys.executable, __file__, *args], timeout=timeout).returncode
@@ -205,7 +206,7 @@ def main() -> None:
     if r is None:
         rc, r, wall = _child(["--stage", "render", "--frames", str(a.frames), "--test-frames", str(a.test_frames),
                               "--out", str(out), "--chunk", str(a.chunk), "--seed", str(a.seed),
-                              "--result", str(out / "render_result.json")], a.timeout)
+                              "--result", str(folder / "render_result.json")], a.timeout)
         print(f"render: exit {rc}, {wall:.0f} s, {r}", flush=True)
         if rc != 0:
             status = f"render failed (exit {rc})"
@@ -217,7 +218,7 @@ def main() -> None:
         tag = a.tag or ("_".join(s.replace("=", "-").replace("/", "-") for s in a.set) or "default")
         run_dir = out / f"run_{a.frames}_{tag}"
         rc, t, wall = _child(["--stage", "train", "--frames", str(a.frames), "--test-frames", str(a.test_frames),
-                              "--out", str(out), "--run-dir", str(run_dir), "--result", str(out / "train_result.json"),
+                              "--out", str(out), "--run-dir", str(run_dir), "--result", str(run_dir / "bench_result.json"),
                               *(x for s in a.set for x in ("--set", s))], a.timeout)
         print(f"train: exit {rc}, {wall:.0f} s wall, run folder {run_dir}", flush=True)
         if rc != 0:
