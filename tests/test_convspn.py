@@ -246,3 +246,32 @@ def test_frozen_network_answers_the_same():
                     assert torch.allclose(frozen.joint_from_levels(levels, m, mode), live.joint_from_levels(levels, m, mode), atol=1e-10)
             scripted = torch.jit.script(frozen)
             assert torch.allclose(scripted.joint_from_levels(levels, None, Mode.SUM), live.joint_from_levels(levels, None, Mode.SUM), atol=1e-10)
+
+
+FUSED_CASES = {  # grids padded at the first and at deeper stages, shared and per-region sums, both pairings
+    "deep_pad_shared": (dict(components=3, channels=(4, 5), patches=((2, 2), (2, 2), (2, 2)), shared_stages=2), 9, 9),
+    "deep_pad_shuffled": (dict(components=3, channels=(4, 2, 3), patches=((2, 2), (2, 2), (2, 2), (2, 2)),
+                               shared_stages=4, pairing="shuffled"), 13, 13),
+    "wide_patches": (dict(components=2, channels=(3,), patches=((1, 2), (3, 3)), shared_stages=0, pairing="shuffled"), 5, 7),
+    "one_stage": (dict(components=4, channels=(), patches=((2, 2),), shared_stages=0), 4, 6),
+}
+
+
+@pytest.mark.parametrize("case", sorted(FUSED_CASES))
+def test_fused_frozen_pass_matches_the_layers(case):
+    """The fused tables of freeze() (tree-ordered slots, padding slots of value log 1, folded channel
+    permutations, per-slot weights) give the layer-by-layer values, for one frame and for a batch."""
+    fields, h, w = FUSED_CASES[case]
+    for levels_n in (2, 3):
+        cfg = ConvSPNConfig(init_noise=1.0, leaf_init="uniform", **fields)
+        live = build_convspn(cfg, h, w, levels_n, C, seed=5, dtype=torch.float64)
+        frozen = build_convspn(cfg, h, w, levels_n, C, seed=5, dtype=torch.float64).freeze()
+        assert len(frozen.frozen_fused) == 4 + frozen.num_stages
+        levels = torch.randint(0, levels_n, (5, h, w))
+        want = live.joint_from_levels(levels, None, Mode.SUM)
+        scripted = torch.jit.script(frozen)
+        for net in (frozen, scripted):
+            assert torch.allclose(net.joint_from_levels(levels, None, Mode.SUM), want, rtol=0, atol=1e-10)
+            assert torch.allclose(net.joint_from_levels(levels[2:3], None, Mode.SUM), want[2:3], rtol=0, atol=1e-10)
+        frozen.unfreeze()
+        assert frozen.frozen_fused == [] and torch.allclose(frozen.joint_from_levels(levels, None, Mode.SUM), want)

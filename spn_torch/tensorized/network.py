@@ -27,6 +27,7 @@ from spn_torch.layers.patch_product import PatchProductLayer
 from spn_torch.layers.pixel_leaf import PixelCategoricalLayer
 from spn_torch.layers.region_sum import RegionSumLayer
 from spn_torch.logspace import LOG_ZERO
+from spn_torch.tensorized.fused import build_fused
 
 LOOKUP_CONFIGS: int = 4096  # a frozen network tabulates its first stage up to this many patch configurations
 
@@ -64,6 +65,9 @@ class TensorizedSPN(nn.Module):
     frozen_params: List[Tensor]
     frozen_linear: List[Tensor]
     frozen_lookup: List[Tensor]
+    frozen_fused: List[Tensor]
+    fused_slots: List[int]
+    fused_bags: List[int]
 
     def __init__(self, leaf: PixelCategoricalLayer, stages: List[ConvStage], root: ClassRootLayer, config: str = "{}") -> None:
         super().__init__()
@@ -101,6 +105,10 @@ class TensorizedSPN(nn.Module):
         self.frozen_params: List[Tensor] = []
         self.frozen_linear: List[Tensor] = []  # [stage-0 patch table, its rows, linear weights of every stage]
         self.frozen_lookup: List[Tensor] = []  # [stage-0 sums of every patch configuration, rows, level weights]
+        # the fused pass (spn_torch/tensorized/fused.py): [pixels, powers, offsets, bag offsets, table, weights of stage 1...]
+        self.frozen_fused: List[Tensor] = []
+        self.fused_slots: List[int] = []
+        self.fused_bags: List[int] = []
 
     # ------------------------------------------------------------------ parameters
     def log_params(self) -> List[Tensor]:
@@ -127,9 +135,14 @@ class TensorizedSPN(nn.Module):
             for i, stage in enumerate(self.stages):
                 linear.append(stage.sum.linear_weights(params[i + 1]))
             lookup = self._lookup_table(table, params[1])
+            fused = build_fused(self, lookup, params) if len(lookup) > 0 else None
         self.frozen_params = params
         self.frozen_linear = linear
         self.frozen_lookup = lookup
+        if fused is not None:
+            self.frozen_fused = [fused.pixels, fused.powers, fused.offsets, fused.bag_offsets, fused.table] + fused.weights
+            self.fused_slots = fused.slots
+            self.fused_bags = fused.bags
         self.frozen = True
         return self
 
@@ -159,6 +172,9 @@ class TensorizedSPN(nn.Module):
         self.frozen_params = []
         self.frozen_linear = []
         self.frozen_lookup = []
+        self.frozen_fused = []
+        self.fused_slots = []
+        self.fused_bags = []
         return self
 
     # ------------------------------------------------------------------ rows
@@ -203,50 +219,55 @@ class TensorizedSPN(nn.Module):
         table: Optional[Tensor] = self.frozen_linear[0] if fast else None
         rows: Optional[Tensor] = self.frozen_linear[1] if fast else None
         first = self.leaf.patch_values(levels, missing, mode, params[0], self.stages[0].product, table, rows)
-        return self._above(first, mode, params, False)
+        return self._above(first, mode, params)
 
     def class_values_from_leaves(self, leaves: Tensor, mode: Mode, params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
         """:meth:`class_values` from leaf log-values ``(batch, H, W, K)`` (any values, e.g. perturbed ones)."""
-        return self._above(self.stages[0].product(leaves), mode, params, False)
+        return self._above(self.stages[0].product(leaves), mode, params)
 
-    def _above(self, first: Tensor, mode: Mode, params: List[Tensor], first_summed: bool) -> Tuple[Tensor, List[Tensor]]:
-        """The stages from the first stage's products ``first`` (or, ``first_summed``, its sums) up."""
+    def _above(self, first: Tensor, mode: Mode, params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
+        """The stages from the first stage's products ``first`` up."""
         inputs: List[Tensor] = []
         x = first
         fast = self.frozen and mode == Mode.SUM
         for i, stage in enumerate(self.stages):
-            if i == 0 and first_summed:
-                inputs.append(x)
-            else:
-                p = x if i == 0 else stage.product(x)
-                inputs.append(p)
-                weights: Optional[Tensor] = self.frozen_linear[i + 2] if fast else None
-                x = stage.sum(p, mode, params[i + 1], weights)
+            p = x if i == 0 else stage.product(x)
+            inputs.append(p)
+            weights: Optional[Tensor] = self.frozen_linear[i + 2] if fast else None
+            x = stage.sum(p, mode, params[i + 1], weights)
         inputs.append(x)
         return self.top(x).reshape(x.shape[0], self.num_classes), inputs
 
-    def _first_stage_lookup(self, levels: Tensor) -> Tensor:
-        """The first stage's sums ``(batch, h, w, K_out)`` of fully observed pixels, read from the
-        frozen table of every patch configuration (:meth:`freeze`)."""
-        product = self.stages[0].product
+    def _fused_class_values(self, levels: Tensor) -> Tensor:
+        """``log S_c(x)`` ``(batch, C)`` of fully observed pixels ``(batch, H, W)`` through the fused
+        tables of :meth:`freeze` (:mod:`spn_torch.tensorized.fused`): the configuration code of
+        every stage-0 slot, one ``embedding_bag`` that reads the slots' rows and adds those of each
+        product above, then per stage a max shift, one (batched) matmul with the linear weights
+        and the log, values slot-major ``(slots, batch, K)`` (the layout ``bmm`` reads)."""
+        f = self.frozen_fused
         batch = levels.shape[0]
-        codes = torch.nn.functional.pad(levels, (0, product.pad_w, 0, product.pad_h))
-        codes = codes.reshape(batch, product.out_height, product.patch_h, product.out_width, product.patch_w)
-        config = (codes.permute(0, 1, 3, 2, 4).reshape(batch, -1, product.patch_h * product.patch_w)
-                  * self.frozen_lookup[2]).sum(2)
-        picked = self.frozen_lookup[0].index_select(0, (config + self.frozen_lookup[1]).reshape(-1))
-        return picked.view(batch, product.out_height, product.out_width, -1)
+        codes = levels.reshape(batch, self.num_pixels).index_select(1, f[0]).view(batch, -1, f[1].shape[0])
+        rows = torch.matmul(codes, f[1]) + f[2]  # (batch, slots_0): the table row of every stage-0 slot
+        bags = f[3] if batch == 1 else torch.arange(batch * self.fused_slots[1], device=rows.device) * self.fused_bags[0]
+        x = torch.embedding_bag(f[4], rows.view(-1), bags, False, 0)[0]  # mode 0: sum
+        x = x.view(batch, self.fused_slots[1], -1).transpose(0, 1)
+        for i in range(1, self.num_stages):
+            w = f[4 + i]
+            m = x.amax(dim=2, keepdim=True)
+            e = torch.exp(x - m)
+            y = torch.matmul(e, w) if w.dim() == 2 else torch.bmm(e, w)  # >= 1e-30: finite log
+            x = (torch.log(y) + m).view(self.fused_slots[i + 1], self.fused_bags[i], batch, y.shape[2]).sum(1)
+        return x.view(batch, self.num_classes)
 
     def joint_from_levels(self, levels: Tensor, missing: Optional[Tensor], mode: Mode) -> Tensor:
         """log P(x, y = c) ``(batch, C)`` from pixel levels ``(batch, H, W)`` (``missing`` summed out,
         or maxed out in ``Mode.MAX`` mode; None: all observed): the training entry point, without
-        building rows. A frozen network answers fully observed sum-product queries from its
-        first-stage table when it has one."""
+        building rows. A frozen network answers fully observed sum-product queries through its
+        fused tables when it has them (:meth:`_fused_class_values`)."""
         params = self.log_params()
-        if self.frozen and mode == Mode.SUM and missing is None and len(self.frozen_lookup) > 0:
-            cv, _ = self._above(self._first_stage_lookup(levels), mode, params, True)
-        else:
-            cv, _ = self.class_values(levels, missing, mode, params)
+        if self.frozen and mode == Mode.SUM and missing is None and len(self.frozen_fused) > 0:
+            return self._fused_class_values(levels) + params[-1]
+        cv, _ = self.class_values(levels, missing, mode, params)
         return cv + params[-1]
 
     def class_scores_from_levels(self, levels: Tensor, missing: Optional[Tensor]) -> Tensor:
