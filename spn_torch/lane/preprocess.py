@@ -165,11 +165,12 @@ class Preprocess(nn.Module):
         # the binarize path in few tensor ops (float32 is exact: every product and sum is an integer
         # times a power of two below 2**24, so the rounding shifts are folded into the matrices)
         weights = (1868.0, 9617.0, 4899.0, 2.0 ** -14) if legacy_gray else (3735.0, 19235.0, 9798.0, 2.0 ** -15)
-        self.register_buffer("gray_weights", torch.tensor(weights[:3], dtype=torch.float32) * weights[3], persistent=False)
+        self.register_buffer("gray_weights", torch.tensor(weights[:3], dtype=torch.float32).view(3, 1) * weights[3], persistent=False)
+        self.register_buffer("round_half", torch.full((1,), 0.5), persistent=False)
         self.register_buffer("blur_rows", reflect101_blur_matrix(FRAME_SHAPE[0]) * (1.0 / 256.0), persistent=False)
         self.register_buffer("blur_cols_t", reflect101_blur_matrix(FRAME_SHAPE[1]).t().contiguous(), persistent=False)
         levels = torch.arange(256, dtype=torch.float64)
-        self.register_buffer("otsu_moments", torch.stack([torch.ones_like(levels), levels]), persistent=False)  # (2, 256)
+        self.register_buffer("otsu_moments", torch.stack([torch.ones_like(levels), levels]).view(2, 1, 256), persistent=False)
         self.register_buffer("hist_ones", torch.ones(1, NUM_PIXELS, dtype=torch.float64), persistent=False)
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
@@ -187,27 +188,31 @@ class Preprocess(nn.Module):
     def _binarize(self, frames: torch.Tensor) -> torch.Tensor:
         """:func:`to_gray` -> :func:`gaussian_blur5` -> :func:`otsu_threshold` -> ``>``, bit-exact with
         them (tests/test_preprocess.py) in a fraction of their tensor operations: grayscale and blur
-        as float32 matmuls of integers (exact) with the scale of the rounding shift folded in,
-        ``floor(v + 0.5)`` for the rounding, the histogram by ``scatter_add``, both cumulative sums
-        of Otsu in one ``cumsum`` over ``(batch, 2, 256)`` and the between-class variance in float64
+        as float32 matmuls of integers (exact) with the scale of the rounding shift folded in and
+        the ``+ 0.5`` of ``floor(v + 0.5)`` (the rounding) added by ``addmm``, the histogram by ``scatter_add``, both cumulative sums
+        of Otsu in one ``cumsum`` over ``(2, batch, 256)`` and the between-class variance in float64
         with the operations of :func:`otsu_threshold` at every valid threshold. Two shortcuts that
         change no result: ``min(q1, q2) >= eps`` is the whole validity test (with ``q2 = 1 - q1``
         it implies ``max(q1, q2) <= 1 - eps``: ``1 - q1`` is exact for ``q1 >= 0.5`` and rounding is
         monotone), and the divisions run unguarded because ``where`` discards the invalid bins."""
         batch = frames.shape[0]
-        gray = torch.floor(torch.matmul(frames.to(torch.float32), self.gray_weights) + 0.5)  # (B, 45, 80)
-        cols = torch.mm(gray.view(batch * 45, 80), self.blur_cols_t).view(batch, 45, 80)
-        rows = torch.mm(self.blur_rows, cols.view(45, 80)).view(1, 45, 80) if batch == 1 else torch.matmul(self.blur_rows, cols)
-        flat = torch.floor(rows + 0.5).view(batch, 3600)  # explicit size (not -1): also for an empty batch
+        x = frames.to(torch.float32).view(batch * 3600, 3)
+        gray = torch.floor(torch.addmm(self.round_half, x, self.gray_weights)).view(batch * 45, 80)
+        cols = torch.mm(gray, self.blur_cols_t)  # (B * 45, 80)
+        if batch == 1:
+            rows = torch.addmm(self.round_half, self.blur_rows, cols)
+        else:
+            rows = torch.matmul(self.blur_rows, cols.view(batch, 45, 80)) + 0.5
+        flat = torch.floor(rows).view(batch, 3600)  # explicit size (not -1): also for an empty batch
         hist = torch.zeros(batch, 256, dtype=torch.float64, device=frames.device).scatter_add_(
             1, flat.to(torch.int64), self.hist_ones.expand(batch, 3600))
-        moments = torch.cumsum((hist / 3600.0).unsqueeze(1) * self.otsu_moments, dim=2)  # (B, 2, 256)
-        q1 = moments[:, 0]
-        m1 = moments[:, 1]
-        q2 = 1.0 - q1
-        d = m1 / q1 - (m1[:, -1:] - m1) / q2
+        moments = torch.cumsum((hist / 3600.0) * self.otsu_moments, dim=2)  # (2, B, 256): p and p * level, summed
+        q1 = moments[0]
+        m1 = moments[1]
+        q2 = torch.rsub(q1, 1.0)
+        d = m1 / q1 - (m1.narrow(1, 255, 1) - m1) / q2
         sigma = torch.where(torch.minimum(q1, q2) >= 1.1920928955078125e-07, q1 * q2 * (d * d), 0.0)  # FLT_EPSILON, as OpenCV
-        return (flat > torch.argmax(sigma, dim=1).unsqueeze(1)).to(torch.int64)
+        return (flat > torch.argmax(sigma, dim=1, keepdim=True)).to(torch.int64)
 
     def extra_repr(self) -> str:
         return f"method={self.method!r}, num_levels={self.num_levels}"
