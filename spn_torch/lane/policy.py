@@ -104,13 +104,14 @@ class SPNPolicy(nn.Module):
     def forward(self, frames: Tensor) -> Tensor:
         """uint8 ``(batch, 45, 80, 3)`` BGR -> float ``(batch, 3)`` probabilities."""
         _check_frames(frames)
-        return self._tempered(self._scores(frames)[0]).exp()
+        joint = self._joint(frames)  # the class scores alone: log P(frame) is not needed here
+        return torch.softmax(joint if self.temperature == 1.0 else joint / self.temperature, dim=1)
 
     @torch.jit.export
     def log_posterior(self, frames: Tensor) -> Tensor:
         """log P(action | frame), ``(batch, 3)`` (calibrated)."""
         _check_frames(frames)
-        return self._tempered(self._scores(frames)[0])
+        return self._tempered(self._joint(frames))
 
     @torch.jit.export
     def forward_masked(self, frames: Tensor, missing_pixels: Tensor) -> Tensor:

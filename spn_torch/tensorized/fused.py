@@ -10,13 +10,14 @@ instead of a pad / reshape / sum / max-shift chain per layer. Built once at free
   weight row ``[0, LOG_PAD, ...]`` above), so adding them changes nothing.
 * **Stage 0 from one table.** The first stage's sums of every configuration of a patch's
   pixel levels (``TensorizedSPN._lookup_table``) in slot order; a frame's slots read their
-  rows, and ``embedding_bag`` sums the rows of each product of the next stage (or of the
-  top product) in the same op.
-* **Per-slot log-weights.** Every stage above holds its log-weights per slot
-  ``(slots, K_out, K_in)`` (shared weights are repeated), its output channels already in the
-  order the next product reads them (the channel permutation of ``pairing=shuffled`` folded
-  in), so a stage is ``logsumexp(products + log_weights)``: one broadcast add and one
-  reduction.
+  rows (code ``sum_p level_p * levels ** p`` plus the slot's offset), and ``embedding_bag``
+  sums the rows of each product of the next stage (or of the top product) in the same op.
+* **Per-slot weights.** A stage above holds its linear weights per slot ``(slots, K_in, K_out)``
+  (``bmm``), its output channels already in the order the next product reads them (the channel
+  permutation of ``pairing=shuffled`` folded in) and a unit row for padding slots (output =
+  input channel 0 = log 1); a shared stage that needs neither keeps one ``(K_in, K_out)``
+  matrix (``matmul``). A stage is then the log-sum-exp trick ``m + log(exp(x - m) @ w)``
+  on values laid out slot-major ``(slots, batch, K)``.
 
 The values equal the layer-by-layer pass up to float rounding (tests/test_convspn.py).
 """
@@ -46,7 +47,8 @@ class FusedTables:
             product), for ``embedding_bag`` on one frame.
         table: ``(slots_0 * configs, K_0)`` stage-0 sums, slot-major, channels in the order the
             next product reads them; padding slots' rows are 0.
-        weights: per stage above the first ``(slots_i, K_out, K_in)`` log-weights.
+        weights: per stage above the first, the linear weights ``(slots_i, K_in, K_out)`` (``bmm``),
+            or ``(K_in, K_out)`` shared by every slot (``matmul``).
         slots: number of slots of every stage's output, bottom up, then 1 (the top product).
         bags: children per product of stage 1, 2, ... and of the top product.
     """
@@ -121,7 +123,8 @@ def build_fused(net, lookup: List[Tensor], log_params: List[Tensor]) -> FusedTab
         w = w.gather(1, rows.unsqueeze(2).expand(-1, -1, s.in_channels))
         unit = torch.zeros_like(w)
         unit[:, :, 0] = 1.0  # a padding slot: every output is its input's channel 0, exactly log 1 = 0
-        weights.append(torch.where((slots[:, 0] >= 0).view(-1, 1, 1), w, unit).transpose(1, 2).contiguous())
+        w = torch.where((slots[:, 0] >= 0).view(-1, 1, 1), w, unit).transpose(1, 2).contiguous()  # (slots, K_in, K_out)
+        weights.append(w[0].contiguous() if len(slots) == 1 else w)  # one slot: a plain matmul
     counts = [int(lv.shape[0]) for lv in levels] + [1]
     bags = [counts[i] // counts[i + 1] for i in range(len(counts) - 1)]
     return FusedTables(pixels.reshape(-1).contiguous(), powers.long(), torch.arange(len(s0)) * configs,

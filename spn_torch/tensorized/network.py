@@ -256,7 +256,9 @@ class TensorizedSPN(nn.Module):
             m = x.amax(dim=2, keepdim=True)
             e = torch.exp(x - m)
             y = torch.matmul(e, w) if w.dim() == 2 else torch.bmm(e, w)  # >= 1e-30: finite log
-            x = (torch.log(y) + m).view(self.fused_slots[i + 1], self.fused_bags[i], batch, y.shape[2]).sum(1)
+            x = torch.log(y) + m
+            if self.fused_bags[i] > 1:  # the product above (one child: nothing to multiply)
+                x = x.view(self.fused_slots[i + 1], self.fused_bags[i], batch, y.shape[2]).sum(1)
         return x.view(batch, self.num_classes)
 
     def joint_from_levels(self, levels: Tensor, missing: Optional[Tensor], mode: Mode) -> Tensor:
