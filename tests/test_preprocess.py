@@ -153,9 +153,17 @@ def test_binarize_module_equals_the_reference_chain(legacy: bool) -> None:
     rng = np.random.default_rng(11)
     frames = np.concatenate([rng.integers(0, 256, (40, 45, 80, 3)), np.zeros((2, 45, 80, 3)),
                              np.full((2, 45, 80, 3), 255), rng.integers(100, 103, (4, 45, 80, 3))]).astype(np.uint8)
+    odd = np.zeros((3, 45, 80, 3), np.uint8)  # one bright pixel, one bright column, half bright: Otsu's class edges
+    odd[0, 20, 40] = 255
+    odd[1, :, 7] = 200
+    odd[2, :, 40:] = 90
+    frames = np.concatenate([frames, odd])
     x = torch.from_numpy(frames)
     blurred = gaussian_blur5(to_gray(x, legacy))
     expected = (blurred > otsu_threshold(blurred).view(-1, 1, 1)).to(torch.int64).reshape(len(frames), -1)
     pre = Preprocess("binarize", legacy_gray=legacy)
     assert torch.equal(pre(x), expected)
-    assert torch.equal(torch.jit.script(pre)(x), expected)
+    scripted = torch.jit.script(pre)
+    assert torch.equal(scripted(x), expected)
+    for i in (0, 40, 42, 44, len(frames) - 3, len(frames) - 1):  # one frame runs its own matmul branch
+        assert torch.equal(scripted(x[i : i + 1]), expected[i : i + 1])

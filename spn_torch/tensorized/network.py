@@ -126,7 +126,9 @@ class TensorizedSPN(nn.Module):
 
     @torch.jit.unused
     def freeze(self) -> "TensorizedSPN":
-        """Store the normalized parameters once, for inference (call :meth:`unfreeze` to train again)."""
+        """Store the normalized parameters once, for inference (call :meth:`unfreeze` to train again),
+        with the first stage's tables and, when its patches have at most LOOKUP_CONFIGS
+        configurations, the fused single-pass tables (:mod:`spn_torch.tensorized.fused`)."""
         self.frozen = False
         with torch.no_grad():
             params = [p.detach().clone() for p in self.log_params()]
