@@ -37,9 +37,9 @@ from spn_torch import Graph, compile_spn  # noqa: E402
 from spn_torch.export import spn_arrays  # noqa: E402
 
 
-def rounds_median(fn, rounds: int, calls: int) -> float:
-    """Median over ``rounds`` of the median seconds of ``calls`` calls of ``fn`` (after a warm-up)."""
-    for _ in range(3):
+def rounds_median(fn, rounds: int, calls: int, warmup: int = 3) -> float:
+    """Median over ``rounds`` of the median seconds of ``calls`` calls of ``fn`` (after ``warmup`` calls)."""
+    for _ in range(warmup):
         fn()
     meds = []
     for _ in range(rounds):

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import statistics
 import sys
 import tempfile
 import time
@@ -39,6 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
+from bench_engine import rounds_median  # noqa: E402  (the same timing loop, benchmarks/ is on the path)
 from deploy.runtime import load_policy  # noqa: E402
 
 
@@ -53,21 +53,6 @@ def graph_policy(graph, name: str, folder: Path) -> Path:
     policy = SPNPolicy(pre, spn, policy_metadata(pre, "spn", {"benchmark_network": name}))
     path, _ = export_policy(policy, folder / f"{name}.pt")
     return path
-
-
-def rounds_median(fn, rounds: int, calls: int, warmup: int = 5) -> float:
-    """Median over ``rounds`` of the median seconds of ``calls`` calls of ``fn``."""
-    for _ in range(warmup):
-        fn()
-    meds = []
-    for _ in range(rounds):
-        times = []
-        for _ in range(calls):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
-        meds.append(statistics.median(times))
-    return statistics.median(meds)
 
 
 def aten_ops(module, frame: torch.Tensor) -> int:
@@ -92,7 +77,7 @@ def aten_ops(module, frame: torch.Tensor) -> int:
 def measure(path: Path, frames: np.ndarray, rounds: int, calls: int) -> dict:
     policy = load_policy(path)
     one = frames[:1].copy()
-    single = rounds_median(lambda: policy.predict(one), rounds, calls)
+    single = rounds_median(lambda: policy.predict(one), rounds, calls, warmup=5)
     batched = rounds_median(lambda: policy.predict(frames), rounds, 1, warmup=1) / len(frames)
     out = {"runtime": policy.runtime, "single_ms": 1e3 * single, "batched_ms": 1e3 * batched,
            "speedup": single / batched}

@@ -47,6 +47,16 @@ def width_classes(block_leaves: List[List[int]], leaf_var: np.ndarray) -> List[L
     return [classes[w] for w in sorted(classes)]
 
 
+def table_rows(extended: Tensor, row_leaf: Tensor, stride: int) -> Tensor:
+    """``(rows * stride, width)`` lookup table: row ``(r, code)`` holds, for each of the ``width``
+    slots of row ``r``, the ``code`` entry of leaf ``row_leaf[r, slot]`` in ``extended``
+    ``(num_leaves, stride)`` (0 = log 1 where ``row_leaf`` is -1, an empty slot)."""
+    rows, width = row_leaf.shape
+    vals = extended.index_select(0, row_leaf.clamp(min=0).reshape(-1)).view(rows, width, stride)
+    vals = torch.where((row_leaf >= 0).unsqueeze(2), vals, torch.zeros_like(vals))
+    return vals.permute(0, 2, 1).reshape(rows * stride, width)
+
+
 class LeafBlocks(nn.Module):
     """Values of products whose children are all categorical leaves, for groups of blocks with shared scopes.
 
@@ -106,10 +116,7 @@ class LeafBlocks(nn.Module):
         """Rebuild the table from the leaf layer's ``(num_leaves, K + 2)`` extended log-probabilities (call without grad)."""
         if self.bag_length == 0:
             return
-        leaf = self.row_leaf.clamp(min=0)
-        vals = extended.index_select(0, leaf.reshape(-1)).view(self.bag_length, self.width, self.stride)
-        vals = torch.where((self.row_leaf >= 0).unsqueeze(2), vals, torch.zeros_like(vals))
-        self.table.copy_(vals.permute(0, 2, 1).reshape(self.bag_length * self.stride, self.width))
+        self.table.copy_(table_rows(extended, self.row_leaf, self.stride))
 
     def write(self, buf: Tensor, codes: Tensor) -> None:
         """Write the block values into their rows of the node-major ``buf`` (codes ``(batch, num_vars)``)."""
@@ -216,9 +223,7 @@ class RowBlocks(nn.Module):
         """Rebuild the rows from the leaf layer's ``(num_leaves, K + 2)`` extended log-probabilities (call without grad)."""
         if self.num_rows == 0:
             return
-        vals = extended.index_select(0, self.row_leaf.clamp(min=0).reshape(-1)).view(self.num_rows, self.width, self.stride)
-        vals = torch.where((self.row_leaf >= 0).unsqueeze(2), vals, torch.zeros_like(vals))
-        self.table.copy_(vals.permute(0, 2, 1).reshape(self.num_rows * self.stride, self.width))
+        self.table.copy_(table_rows(extended, self.row_leaf, self.stride))
 
     def write(self, buf: Tensor, codes: Tensor) -> None:
         """Write the block values into their rows of the node-major ``buf`` (codes ``(batch, num_vars)``)."""
