@@ -122,6 +122,9 @@ def equalize_hist(gray: torch.Tensor) -> torch.Tensor:
     return mapped.reshape(gray.shape)
 
 
+GRAY_BLOCK: int = 16  # pixels per row of the grayscale matmul (divides the frame width 80)
+
+
 def reflect101_blur_matrix(n: int) -> torch.Tensor:
     """``(n, n)`` float32 matrix ``A`` with ``A @ v`` = the 1-D ``[1, 4, 6, 4, 1]`` filter of ``v``
     (unnormalized) under ``BORDER_REFLECT_101``; ``A_h @ gray @ A_w^T`` is the 5x5 blur times 256."""
@@ -165,13 +168,20 @@ class Preprocess(nn.Module):
         # the binarize path in few tensor ops (float32 is exact: every product and sum is an integer
         # times a power of two below 2**24, so the rounding shifts are folded into the matrices)
         weights = (1868.0, 9617.0, 4899.0, 2.0 ** -14) if legacy_gray else (3735.0, 19235.0, 9798.0, 2.0 ** -15)
-        self.register_buffer("gray_weights", torch.tensor(weights[:3], dtype=torch.float32).view(3, 1) * weights[3], persistent=False)
+        gray_weights = torch.tensor(weights[:3], dtype=torch.float32) * weights[3]
+        self.register_buffer("gray_weights", gray_weights.view(3, 1), persistent=False)
+        # grayscale of 16 pixels per matmul row: (B * 225, 16 * 3) BGR @ (48, 16), the three channel
+        # weights of pixel j in rows 3j .. 3j + 2 of column j (a small GEMM; (3600, 3) @ (3, 1) is a slow
+        # matrix-vector product, whole image rows (240, 80) waste 80x the multiplications)
+        block = torch.zeros(GRAY_BLOCK, 3, GRAY_BLOCK, dtype=torch.float32)
+        block[torch.arange(GRAY_BLOCK), :, torch.arange(GRAY_BLOCK)] = gray_weights
+        self.register_buffer("gray_block", block.view(3 * GRAY_BLOCK, GRAY_BLOCK), persistent=False)
         self.register_buffer("round_half", torch.full((1,), 0.5), persistent=False)
         self.register_buffer("blur_rows", reflect101_blur_matrix(FRAME_SHAPE[0]) * (1.0 / 256.0), persistent=False)
         self.register_buffer("blur_cols_t", reflect101_blur_matrix(FRAME_SHAPE[1]).t().contiguous(), persistent=False)
         levels = torch.arange(256, dtype=torch.float64)
         self.register_buffer("otsu_moments", torch.stack([torch.ones_like(levels), levels]).view(2, 1, 256), persistent=False)
-        self.register_buffer("hist_ones", torch.ones(1, NUM_PIXELS, dtype=torch.float64), persistent=False)
+        self.register_buffer("pixel_ones", torch.ones(NUM_PIXELS, dtype=torch.float64), persistent=False)
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
         if frames.dtype != torch.uint8:
@@ -187,26 +197,29 @@ class Preprocess(nn.Module):
 
     def _binarize(self, frames: torch.Tensor) -> torch.Tensor:
         """:func:`to_gray` -> :func:`gaussian_blur5` -> :func:`otsu_threshold` -> ``>``, bit-exact with
-        them (tests/test_preprocess.py) in a fraction of their tensor operations: grayscale and blur
+        them (tests/test_preprocess.py) in a fraction of their tensor operations: grayscale (16 pixels per matmul row, :data:`GRAY_BLOCK`) and blur
         as float32 matmuls of integers (exact) with the scale of the rounding shift folded in and
-        the ``+ 0.5`` of ``floor(v + 0.5)`` (the rounding) added by ``addmm``, the histogram by ``scatter_add``, both cumulative sums
+        the ``+ 0.5`` of ``floor(v + 0.5)`` (the rounding) added by ``addmm``, the last floor as the int64 cast (the values are positive), the histogram by one ``bincount``, both cumulative sums
         of Otsu in one ``cumsum`` over ``(2, batch, 256)`` and the between-class variance in float64
         with the operations of :func:`otsu_threshold` at every valid threshold. Two shortcuts that
         change no result: ``min(q1, q2) >= eps`` is the whole validity test (with ``q2 = 1 - q1``
         it implies ``max(q1, q2) <= 1 - eps``: ``1 - q1`` is exact for ``q1 >= 0.5`` and rounding is
         monotone), and the divisions run unguarded because ``where`` discards the invalid bins."""
         batch = frames.shape[0]
-        x = frames.to(torch.float32).view(batch * 3600, 3)
-        gray = torch.floor(torch.addmm(self.round_half, x, self.gray_weights)).view(batch * 45, 80)
+        x = frames.to(torch.float32).view(batch * 225, 48)  # 225 = 3600 / GRAY_BLOCK
+        gray = torch.floor(torch.addmm(self.round_half, x, self.gray_block)).view(batch * 45, 80)
         cols = torch.mm(gray, self.blur_cols_t)  # (B * 45, 80)
         if batch == 1:
             rows = torch.addmm(self.round_half, self.blur_rows, cols)
         else:
             rows = torch.matmul(self.blur_rows, cols.view(batch, 45, 80)) + 0.5
-        flat = torch.floor(rows).view(batch, 3600)  # explicit size (not -1): also for an empty batch
-        hist = torch.zeros(batch, 256, dtype=torch.float64, device=frames.device).scatter_add_(
-            1, flat.to(torch.int64), self.hist_ones.expand(batch, 3600))
-        moments = torch.cumsum((hist / 3600.0) * self.otsu_moments, dim=2)  # (2, B, 256): p and p * level, summed
+        flat = rows.to(torch.int64).view(batch, 3600)  # floor: the values are >= 0.5, truncation rounds down; explicit size: also for an empty batch
+        if batch == 1:
+            hist = torch.bincount(flat.view(3600), self.pixel_ones, 256)  # (256,) float64 counts
+        else:  # one bincount over frame-offset bins
+            bins = flat + torch.arange(batch, device=frames.device).view(batch, 1) * 256
+            hist = torch.bincount(bins.view(-1), None, batch * 256).view(batch, 256).to(torch.float64)
+        moments = torch.cumsum((hist / 3600.0) * self.otsu_moments, dim=2)  # (2, B, 256): p and p * level, summed (hist (256,) broadcasts as B = 1)
         q1 = moments[0]
         m1 = moments[1]
         q2 = torch.rsub(q1, 1.0)
