@@ -109,6 +109,7 @@ class TensorizedSPN(nn.Module):
         self.frozen_fused: List[Tensor] = []
         self.fused_slots: List[int] = []
         self.fused_bags: List[int] = []
+        self.fused_patch: int = 0  # pixels per stage-0 patch
 
     # ------------------------------------------------------------------ parameters
     def log_params(self) -> List[Tensor]:
@@ -145,6 +146,7 @@ class TensorizedSPN(nn.Module):
             self.frozen_fused = [fused.pixels, fused.powers, fused.offsets, fused.bag_offsets, fused.table] + fused.weights
             self.fused_slots = fused.slots
             self.fused_bags = fused.bags
+            self.fused_patch = int(fused.powers.shape[0])
         self.frozen = True
         return self
 
@@ -177,6 +179,7 @@ class TensorizedSPN(nn.Module):
         self.frozen_fused = []
         self.fused_slots = []
         self.fused_bags = []
+        self.fused_patch = 0
         return self
 
     # ------------------------------------------------------------------ rows
@@ -248,11 +251,17 @@ class TensorizedSPN(nn.Module):
         and the log, values slot-major ``(slots, batch, K)`` (the layout ``bmm`` reads)."""
         f = self.frozen_fused
         batch = levels.shape[0]
-        codes = levels.reshape(batch, self.num_pixels).index_select(1, f[0]).view(batch, -1, f[1].shape[0])
-        rows = torch.matmul(codes, f[1]) + f[2]  # (batch, slots_0): the table row of every stage-0 slot
-        bags = f[3] if batch == 1 else torch.arange(batch * self.fused_slots[1], device=rows.device) * self.fused_bags[0]
-        x = torch.embedding_bag(f[4], rows.view(-1), bags, False, 0)[0]  # mode 0: sum
-        x = x.view(batch, self.fused_slots[1], -1).transpose(0, 1)
+        if batch == 1:  # a flat gather and one addmv: the cheapest kernels for a single frame
+            codes = levels.reshape(-1).index_select(0, f[0]).view(-1, self.fused_patch)
+            rows = torch.addmv(f[2], codes, f[1])  # (slots_0,): the table row of every stage-0 slot
+            bags = f[3]
+        else:
+            codes = levels.reshape(batch, self.num_pixels).index_select(1, f[0]).view(batch, -1, self.fused_patch)
+            rows = (torch.matmul(codes, f[1]) + f[2]).view(-1)  # (batch * slots_0,)
+            bags = torch.arange(batch * self.fused_slots[1], device=rows.device) * self.fused_bags[0]
+        x = torch.embedding_bag(f[4], rows, bags, False, 0)[0]  # mode 0: sum
+        # slot-major (slots, batch, K); for one frame the same memory, a view
+        x = x.view(self.fused_slots[1], 1, -1) if batch == 1 else x.view(batch, self.fused_slots[1], -1).transpose(0, 1)
         for i in range(1, self.num_stages):
             w = f[4 + i]
             m = x.amax(dim=2, keepdim=True)
@@ -260,7 +269,7 @@ class TensorizedSPN(nn.Module):
             y = torch.matmul(e, w) if w.dim() == 2 else torch.bmm(e, w)  # >= 1e-30: finite log
             x = torch.log(y) + m
             if self.fused_bags[i] > 1:  # the product above (one child: nothing to multiply)
-                x = x.view(self.fused_slots[i + 1], self.fused_bags[i], batch, y.shape[2]).sum(1)
+                x = x.view(self.fused_slots[i + 1], self.fused_bags[i], batch, -1).sum(1)
         return x.view(batch, self.num_classes)
 
     def joint_from_levels(self, levels: Tensor, missing: Optional[Tensor], mode: Mode) -> Tensor:
