@@ -6,12 +6,16 @@ a patch product (grid padded with log 1 at the bottom/right, channel ``permutati
 offset) and region sums (``log_weights`` shared ``(K_out, K_in)`` or per region
 ``(h, w, K_out, K_in)``), one product over the last grid and the class prior. Everything is
 evaluated in float64; sums use ``m + log(exp(x - m) @ w^T)`` with ``m`` the per-region maximum.
+Sum-product queries of networks whose first-stage patches have few level configurations run the
+fused pass of ``deploy/numpy_fused.py`` (built at load time from the same arrays); max-product
+queries and other networks run stage by stage.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from deploy.numpy_fused import MAX_CONFIGS, FusedPass
 from deploy.spec import PolicyFormatError
 
 TENSORIZED_SCHEMA = "spn_torch.tensorized/1"
@@ -98,6 +102,10 @@ class NumpyTensorizedSPN:
         # gather index of leaf_log_probs: pixel p, level v -> row p * L + v
         self.table = self.leaf.reshape(self.height * self.width * self.num_values, k)
         self.row_offset = np.arange(self.height * self.width, dtype=np.int64) * self.num_values
+        first = self.stages[0]
+        small = self.num_values ** (first.ph * first.pw) <= MAX_CONFIGS and len(self.stages) >= 2
+        # sum-product queries of few-level patches: one table read and one gather per stage (deploy/numpy_fused.py)
+        self.fused = FusedPass(self.table, self.stages, self.height, self.width, self.num_values) if small else None
 
     def class_log_joint(self, pixels: np.ndarray, max_product: bool = False) -> np.ndarray:
         """log S(x, y) for every class ``(batch, C)`` from fully observed levels ``(batch, H * W)``
@@ -108,6 +116,8 @@ class NumpyTensorizedSPN:
         if pixels.size and (pixels.min() < 0 or pixels.max() >= self.num_values):
             raise ValueError(f"pixel levels must lie in 0..{self.num_values - 1}")
         b = pixels.shape[0]
+        if self.fused is not None and not max_product:
+            return self.fused(pixels.astype(np.int64, copy=False)) + self.log_prior
         x = self.table[pixels.astype(np.int64) + self.row_offset].reshape(b, self.height, self.width, -1)
         for stage in self.stages:
             x = stage(x, max_product)
