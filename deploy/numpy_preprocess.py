@@ -104,6 +104,43 @@ def equalize_hist(gray: np.ndarray) -> np.ndarray:
     return mapped.reshape(gray.shape)
 
 
+def _reflect101_blur(n: int) -> np.ndarray:
+    """``(n, n)`` float32 ``A`` with ``A @ v`` the unnormalized ``[1, 4, 6, 4, 1]`` filter of ``v`` (reflect-101)."""
+    a = np.zeros((n, n), np.float32)
+    j = np.arange(n)[:, None] + np.arange(-2, 3)[None, :]  # (n, 5) source index of each tap
+    j = np.abs(j)
+    j = np.where(j >= n, 2 * (n - 1) - j, j)
+    np.add.at(a, (np.repeat(np.arange(n), 5), j.ravel()), np.tile(np.float32([1, 4, 6, 4, 1]), n))
+    return a
+
+
+_GRAY_BLOCK = 16  # pixels per row of the grayscale matmul (divides the width 80)
+_MATRICES: dict = {}
+
+
+def _binarize_matrices(legacy_gray: bool) -> tuple:
+    """``(gray (48, 16), blur rows (45, 45) / 256, blur columns transposed (80, 80))`` float32, cached."""
+    if legacy_gray not in _MATRICES:
+        weights = (1868.0, 9617.0, 4899.0, 2.0 ** -14) if legacy_gray else (3735.0, 19235.0, 9798.0, 2.0 ** -15)
+        block = np.zeros((_GRAY_BLOCK, 3, _GRAY_BLOCK), np.float32)
+        block[np.arange(_GRAY_BLOCK), :, np.arange(_GRAY_BLOCK)] = np.float32(weights[:3]) * np.float32(weights[3])
+        rows = _reflect101_blur(INPUT_SHAPE[0]) * np.float32(1.0 / 256.0)
+        _MATRICES[legacy_gray] = (block.reshape(3 * _GRAY_BLOCK, _GRAY_BLOCK), rows,
+                                  np.ascontiguousarray(_reflect101_blur(INPUT_SHAPE[1]).T))
+    return _MATRICES[legacy_gray]
+
+
+def _blurred_gray(frames: np.ndarray, legacy_gray: bool) -> np.ndarray:
+    """``gaussian_blur5(to_gray(frames))`` int64 ``(batch, 45, 80)`` as three float32 matmuls of
+    integers: exact, because every product and partial sum is an integer times a power of two
+    below 2**24 (the rounding shifts are folded into the matrices, ``floor(v + 0.5)`` rounds)."""
+    gray_w, blur_rows, blur_cols_t = _binarize_matrices(legacy_gray)
+    b = frames.shape[0]
+    gray = np.floor(frames.reshape(b * 225, 3 * _GRAY_BLOCK).astype(np.float32) @ gray_w + np.float32(0.5))
+    cols = gray.reshape(b, 45, 80) @ blur_cols_t
+    return (np.matmul(blur_rows, cols) + np.float32(0.5)).astype(np.int64)  # values >= 0.5: the cast floors
+
+
 def preprocess(frames: np.ndarray, method: str, legacy_gray: bool = False) -> np.ndarray:
     """uint8 ``(batch, 45, 80, 3)`` BGR frames -> int64 ``(batch, 3600)`` levels of ``method``."""
     kind, bits, equalize = parse_method(method)
@@ -112,11 +149,11 @@ def preprocess(frames: np.ndarray, method: str, legacy_gray: bool = False) -> np
         raise ValueError(f"preprocess expects uint8 frames (batch, 45, 80, 3), got dtype {frames.dtype}")
     if frames.ndim != 4 or frames.shape[1:] != INPUT_SHAPE:
         raise ValueError(f"preprocess expects frames of shape (batch, 45, 80, 3) BGR, got {frames.shape}")
-    gray = to_gray(frames, legacy_gray)
     if kind == "binarize":
-        blurred = gaussian_blur5(gray)
+        blurred = _blurred_gray(frames, legacy_gray)  # = gaussian_blur5(to_gray(frames, legacy_gray))
         out = (blurred > otsu_threshold(blurred)[:, None, None]).astype(np.int64)
     else:
+        gray = to_gray(frames, legacy_gray)
         if equalize:
             gray = equalize_hist(gray)
         out = gray >> (8 - bits)
