@@ -82,8 +82,10 @@ class FusedPass:
         for prev, stage in zip(stages[1:-1], stages[2:]):
             self.index.append(_child_index(prev.oh, prev.ow, stage.ph, stage.pw, stage.perm, stage.k_in))
         # shared weights (K_in, K_out); per-region ones (regions, K_in, K_out) for a (regions, batch, K_in) stack
-        self.weights = [s.weights.T.copy() if s.weights.ndim == 2 else
-                        s.weights.reshape(-1, s.k_out, s.k_in).transpose(0, 2, 1).copy() for s in self.stages]
+        # (floored at 1e-300 so that log never sees 0: the runtime needs no errstate per stage)
+        self.weights = [np.maximum(s.weights.T if s.weights.ndim == 2 else
+                                   s.weights.reshape(-1, s.k_out, s.k_in).transpose(0, 2, 1), 1e-300).copy()
+                        for s in self.stages]
 
     def _tabulate(self, leaf_table: np.ndarray, first, height: int, width: int, levels: int) -> np.ndarray:
         """``(regions_0, configs, K_0)``: the first stage's sums of every patch configuration."""
@@ -114,6 +116,5 @@ class FusedPass:
                 y = e @ w
             else:
                 y = np.matmul(e.transpose(1, 0, 2), w).transpose(1, 0, 2)  # (regions, b, K_in) @ (regions, K_in, K_out)
-            with np.errstate(divide="ignore"):
-                x = np.log(y) + m  # (b, regions, K_out)
+            x = np.log(y) + m  # (b, regions, K_out); y >= 1e-300 (weights floored)
         return x.sum(axis=1)
