@@ -209,23 +209,26 @@ class Preprocess(nn.Module):
         x = frames.to(torch.float32).view(batch * 225, 48)  # 225 = 3600 / GRAY_BLOCK
         gray = torch.floor(torch.addmm(self.round_half, x, self.gray_block)).view(batch * 45, 80)
         cols = torch.mm(gray, self.blur_cols_t)  # (B * 45, 80)
+        # the casts floor: the values are >= 0.5, truncation rounds down; explicit sizes: also for an empty batch
         if batch == 1:
-            rows = torch.addmm(self.round_half, self.blur_rows, cols)
-        else:
-            rows = torch.matmul(self.blur_rows, cols.view(batch, 45, 80)) + 0.5
-        flat = rows.to(torch.int64).view(batch, 3600)  # floor: the values are >= 0.5, truncation rounds down; explicit size: also for an empty batch
-        if batch == 1:
+            flat = torch.addmm(self.round_half, self.blur_rows, cols).to(torch.int64).view(1, 3600)
             hist = torch.bincount(flat.view(3600), self.pixel_ones, 256)  # (256,) float64 counts
-        else:  # one bincount over frame-offset bins
-            bins = flat + torch.arange(batch, device=frames.device).view(batch, 1) * 256
-            hist = torch.bincount(bins.view(-1), None, batch * 256).view(batch, 256).to(torch.float64)
+        else:  # baddbmm (a broadcast matmul + 0.5 is several times slower), int32 halves the passes' bytes
+            rows = torch.baddbmm(self.round_half.view(1, 1, 1), self.blur_rows.expand(batch, 45, 45), cols.view(batch, 45, 80))
+            flat32 = rows.to(torch.int32).view(batch, 3600)
+            bins = flat32 + torch.arange(batch, dtype=torch.int32, device=frames.device).view(batch, 1) * 256
+            hist = torch.bincount(bins.view(-1), None, batch * 256).view(batch, 256).to(torch.float64)  # one bincount over frame-offset bins
+            flat = flat32
         moments = torch.cumsum((hist / 3600.0) * self.otsu_moments, dim=2)  # (2, B, 256): p and p * level, summed (hist (256,) broadcasts as B = 1)
         q1 = moments[0]
         m1 = moments[1]
         q2 = torch.rsub(q1, 1.0)
         d = m1 / q1 - (m1.narrow(1, 255, 1) - m1) / q2
         sigma = torch.where(torch.minimum(q1, q2) >= 1.1920928955078125e-07, q1 * q2 * (d * d), 0.0)  # FLT_EPSILON, as OpenCV
-        return (flat > torch.argmax(sigma, dim=1, keepdim=True)).to(torch.int64)
+        threshold = torch.argmax(sigma, dim=1, keepdim=True)
+        if batch != 1:
+            threshold = threshold.to(torch.int32)  # the batch's levels are int32
+        return (flat > threshold).to(torch.int64)
 
     def extra_repr(self) -> str:
         return f"method={self.method!r}, num_levels={self.num_levels}"
