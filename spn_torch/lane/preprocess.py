@@ -169,7 +169,6 @@ class Preprocess(nn.Module):
         # times a power of two below 2**24, so the rounding shifts are folded into the matrices)
         weights = (1868.0, 9617.0, 4899.0, 2.0 ** -14) if legacy_gray else (3735.0, 19235.0, 9798.0, 2.0 ** -15)
         gray_weights = torch.tensor(weights[:3], dtype=torch.float32) * weights[3]
-        self.register_buffer("gray_weights", gray_weights.view(3, 1), persistent=False)
         # grayscale of 16 pixels per matmul row: (B * 225, 16 * 3) BGR @ (48, 16), the three channel
         # weights of pixel j in rows 3j .. 3j + 2 of column j (a small GEMM; (3600, 3) @ (3, 1) is a slow
         # matrix-vector product, whole image rows (240, 80) waste 80x the multiplications)
@@ -197,9 +196,11 @@ class Preprocess(nn.Module):
 
     def _binarize(self, frames: torch.Tensor) -> torch.Tensor:
         """:func:`to_gray` -> :func:`gaussian_blur5` -> :func:`otsu_threshold` -> ``>``, bit-exact with
-        them (tests/test_preprocess.py) in a fraction of their tensor operations: grayscale (16 pixels per matmul row, :data:`GRAY_BLOCK`) and blur
-        as float32 matmuls of integers (exact) with the scale of the rounding shift folded in and
-        the ``+ 0.5`` of ``floor(v + 0.5)`` (the rounding) added by ``addmm``, the last floor as the int64 cast (the values are positive), the histogram by one ``bincount``, both cumulative sums
+        them (tests/test_preprocess.py) in a fraction of their tensor operations: grayscale (16
+        pixels per matmul row, :data:`GRAY_BLOCK`) and blur as float32 matmuls of integers (exact)
+        with the scale of the rounding shift folded in and the ``+ 0.5`` of ``floor(v + 0.5)`` (the
+        rounding) added by ``addmm`` / ``baddbmm``, the last floor as the integer cast (the values
+        are positive), the histogram by one ``bincount``, both cumulative sums
         of Otsu in one ``cumsum`` over ``(2, batch, 256)`` and the between-class variance in float64
         with the operations of :func:`otsu_threshold` at every valid threshold. Two shortcuts that
         change no result: ``min(q1, q2) >= eps`` is the whole validity test (with ``q2 = 1 - q1``
