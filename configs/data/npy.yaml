@@ -6,4 +6,5 @@ n_train: 500        # balanced draw from train (null: all)
 n_test: 500         # balanced draw from test (null: all)
 n_valid: 0          # balanced draw from valid (0: none; else set validation_fraction: 0)
 validation_fraction: 0.2   # stratified share of the training frames held out for validation
+validation_split: frames   # frames: stratified frames (this source has no track ids; docs/pipeline.md)
 seed: ${seed}

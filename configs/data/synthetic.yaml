@@ -10,7 +10,8 @@ source: synthetic
 n_train: 500
 n_test: 500
 n_valid: 0          # extra validation frames (0: none; else set validation_fraction: 0)
-validation_fraction: 0.2   # stratified share of the training frames held out for validation
+validation_fraction: 0.2   # share of the training frames (frames) or tracks (tracks) held out for validation
+validation_split: tracks   # tracks: whole training tracks held out (like the test split); frames: stratified frames
 tracks: 8           # procedural tracks per split
 seed: ${seed}
 world:

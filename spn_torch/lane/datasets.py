@@ -29,7 +29,12 @@ EMPTY_LABELS = np.zeros(0, np.int64)
 
 @dataclass
 class LaneData:
-    """Frames ``(n, 45, 80, 3)`` uint8 BGR and labels ``(n,)`` int64 per split."""
+    """Frames ``(n, 45, 80, 3)`` uint8 BGR and labels ``(n,)`` int64 per split.
+
+    ``train_tracks`` ``(n_train,)`` int64 is the track each training frame was rendered on
+    (``data.validation_split: tracks`` holds out whole tracks by it); None where the source
+    has no track ids (npy, pi_car, recording).
+    """
 
     source: str
     train_frames: np.ndarray
@@ -39,6 +44,7 @@ class LaneData:
     valid_frames: np.ndarray = field(default_factory=lambda: EMPTY_FRAMES)
     valid_labels: np.ndarray = field(default_factory=lambda: EMPTY_LABELS)
     skipped: list[dict[str, str]] = field(default_factory=list)
+    train_tracks: np.ndarray | None = None
 
     def summary(self) -> dict[str, Any]:
         """Sizes, label counts and skipped items, for metrics.json."""
@@ -83,12 +89,13 @@ def _synthetic(cfg: Mapping[str, Any]) -> LaneData:
     tracks = count_field(cfg, "tracks", 8, minimum=1)
     world = WorldConfig.from_mapping(cfg.get("world"), where="data.world")  # errors name data.world.<field>
     # disjoint seeds give disjoint procedural tracks for train, test and validation
-    train = make_dataset(count_field(cfg, "n_train", 500), seed=seed * 3 + 1, n_tracks=tracks, world=world)
+    *train, info = make_dataset(count_field(cfg, "n_train", 500), seed=seed * 3 + 1, n_tracks=tracks, world=world,
+                                return_info=True)  # the track ids serve data.validation_split=tracks
     test = make_dataset(count_field(cfg, "n_test", 500), seed=seed * 3 + 2, n_tracks=tracks, world=world)
     n_valid = count_field(cfg, "n_valid", 0, allow_none=True) or 0
     valid = (make_dataset(n_valid, seed=seed * 3 + 3, n_tracks=tracks, world=world) if n_valid
              else (EMPTY_FRAMES, EMPTY_LABELS))
-    return LaneData("synthetic", *train, *test, *valid)
+    return LaneData("synthetic", *train, *test, *valid, train_tracks=np.asarray(info["track_index"], np.int64))
 
 
 def _draw(frames: np.ndarray, labels: np.ndarray, n: int | None, seed: int, where: str) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,7 @@ from spn_torch.lane.datasets import load_lane_data
 from spn_torch.lane.ood import calibrate_ood
 from spn_torch.lane.policy import export_policy, update_metadata
 from spn_torch.lane.preprocess import Preprocess
-from spn_torch.lane.splits import with_validation
+from spn_torch.lane.splits import SPLITS, with_validation
 from spn_torch.lane.temperature import calibration_metrics, fit_temperature
 from spn_torch.lane.training import (CLASS_VAR, NUM_CLASSES, ConfigError, dataclass_from, net_config,
                                      spn_test_scores, structure_config, train_baseline, train_spn, weights_config)
@@ -119,6 +119,9 @@ def check_config(cfg: Mapping[str, Any]):
     frac = cfg["data"].get("validation_fraction", 0.0) or 0.0
     if not (isinstance(frac, (int, float)) and 0.0 <= float(frac) < 1.0):
         raise ConfigError(f"data.validation_fraction = {frac!r} must be in [0, 1)")
+    split = cfg["data"].get("validation_split", "frames")
+    if split not in SPLITS:
+        raise ConfigError(f"data.validation_split = {split!r} must be one of {', '.join(SPLITS)}")
     return aug
 
 
@@ -152,7 +155,8 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     data = load_lane_data(cfg["data"])
     try:
-        data = with_validation(data, float(cfg["data"].get("validation_fraction", 0.0) or 0.0), seed)
+        data = with_validation(data, float(cfg["data"].get("validation_fraction", 0.0) or 0.0), seed,
+                               str(cfg["data"].get("validation_split", "frames")))
     except ValueError as err:
         raise ConfigError(str(err)) from None
     train_frames, train_labels = augment_frames(data.train_frames, data.train_labels, aug, seed=seed)
