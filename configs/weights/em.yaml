@@ -7,3 +7,4 @@ smoothing: ${oc.select:structure.weights.em.smoothing,1.0}
 patience: ${oc.select:structure.weights.em.patience,0}
 learn_leaves: ${oc.select:structure.weights.em.learn_leaves,false}
 monitor_rows: ${oc.select:structure.weights.em.monitor_rows,0}
+em_step: ${oc.select:structure.weights.em.em_step,1.0}   # 1: batch EM (M-step per epoch); < 1: stepwise EM, M-step per mini-batch with this step size (convspn only)

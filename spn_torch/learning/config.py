@@ -65,6 +65,9 @@ class WeightLearningConfig:
         l2: lambda of the L2 penalty; each update also does w -= lr * 2 * lambda * w.
         renormalize: make every sum node's weights sum to one after each update.
         smoothing: pseudo-count added to every edge count in hard EM.
+        em_step: hard EM's step size eta (tensorized networks): 1 replaces every distribution by
+            its normalized counts + smoothing once per epoch (batch EM); eta < 1 is stepwise EM,
+            after every mini-batch p <- (1 - eta) p + eta (batch counts + smoothing, normalized).
         min_weight: floor every weight is clamped to before renormalizing (keeps w > 0).
         tol: stop when the training objective changes by less than this between epochs (0: never).
         patience: stop after this many epochs without a better validation objective and restore
@@ -94,6 +97,7 @@ class WeightLearningConfig:
     l2: float = 0.0
     renormalize: bool = True
     smoothing: float = 1.0
+    em_step: float = 1.0
     min_weight: float = 1e-6
     tol: float = 0.0
     patience: int = 0
@@ -117,6 +121,7 @@ class WeightLearningConfig:
         _check(_int(self.batch_size) and self.batch_size >= 1, "batch_size", self.batch_size, "an integer >= 1")
         _check(_finite(self.l2) and self.l2 >= 0, "l2", self.l2, "a finite number >= 0")
         _check(_finite(self.smoothing) and self.smoothing >= 0, "smoothing", self.smoothing, "a finite number >= 0")
+        _check(_finite(self.em_step) and 0 < self.em_step <= 1, "em_step", self.em_step, "in (0, 1]")
         _check(_finite(self.min_weight) and 0 < self.min_weight < 1, "min_weight", self.min_weight, "in (0, 1)")
         _check(_finite(self.tol) and self.tol >= 0, "tol", self.tol, "a finite number >= 0")
         _check(_int(self.patience) and self.patience >= 0, "patience", self.patience, "an integer >= 0")

@@ -58,6 +58,9 @@ class HardEM:
     """Accumulate counts with :meth:`step`, apply the M-step with :meth:`end_epoch`."""
 
     def __init__(self, model: Union["FullModel", "ReducedModel"], config: WeightLearningConfig) -> None:
+        if config.em_step != 1:
+            raise ValueError(f"weight learning field 'em_step' = {config.em_step!r}: stepwise hard EM is implemented "
+                             "for tensorized networks (structure=convspn) only; use em_step=1")
         self.model, self.cfg = model, config
         self.spn = model.net
         self.counts: Optional[List[Tensor]] = None

@@ -18,11 +18,14 @@ method is autograd of one batched objective plus an optimizer step on all logits
 ``em`` is hard (Viterbi) EM: the E-step counts, over an epoch, how often each leaf category,
 sum edge and class is used by the MPE trees of the training rows with the label observed
 (:meth:`TensorizedSPN.mpe_counts`, one batched top-down pass); the M-step sets every
-distribution to its counts plus ``smoothing``, normalized.
+distribution to its counts plus ``smoothing``, normalized. With ``em_step`` < 1 it is stepwise
+(mini-batch) EM: an M-step after every mini-batch moves each distribution the share ``em_step``
+of the way to the batch's normalized counts + ``smoothing`` (in probability space).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Dict, Iterable, Iterator, List, Optional, Tuple
 
 import torch
@@ -162,7 +165,8 @@ class TensorizedGradientLearner:
 
 
 class TensorizedHardEM:
-    """Hard EM over every parameter: MPE counts per epoch (:meth:`step`), M-step in :meth:`end_epoch`.
+    """Hard EM over every parameter: MPE counts per mini-batch (:meth:`step`), M-step in :meth:`end_epoch`
+    (``em_step`` = 1) or after every mini-batch, mixed in with step size ``em_step`` (< 1, stepwise EM).
 
     With ``learn_leaves=False`` the leaf tables keep their values.
     """
@@ -178,11 +182,17 @@ class TensorizedHardEM:
         rows = torch.cat([levels.reshape(levels.shape[0], -1), y.unsqueeze(1)], 1)
         c = net.mpe_counts(rows, torch.zeros_like(rows, dtype=torch.bool))
         self.counts = c if self.counts is None else [a + b for a, b in zip(self.counts, c)]
+        if self.cfg.em_step < 1:
+            self._m_step(self.cfg.em_step)
         return None
 
     @torch.no_grad()
     def end_epoch(self) -> None:
-        """Set every distribution to (counts + smoothing) normalized; resets the counts."""
+        """Batch EM (``em_step`` = 1): every distribution becomes (counts + smoothing) normalized."""
+        self._m_step(1.0)
+
+    def _m_step(self, eta: float) -> None:
+        """p <- (1 - eta) p + eta (counts + smoothing) / sum, per distribution; resets the counts."""
         if self.counts is None:
             return
         net = self.model.net
@@ -194,9 +204,13 @@ class TensorizedHardEM:
                 continue
             total = c + s
             fresh = torch.log(total.clamp_min(1e-30)) - torch.log(total.sum(dim=axis, keepdim=True).clamp_min(1e-30))
+            fresh = fresh.to(param.dtype)
+            if eta < 1:  # mix in probability space; the logits may be unnormalized, so normalize them first
+                old = param - torch.logsumexp(param, dim=axis, keepdim=True)
+                fresh = torch.logaddexp(old + math.log1p(-eta), fresh + math.log(eta))
             # a distribution no tree reached (possible only with smoothing 0) keeps its values
             reached = (c.sum(dim=axis, keepdim=True) > 0) | (s > 0)
-            param.copy_(torch.where(reached, fresh.to(param.dtype), param))
+            param.copy_(torch.where(reached, fresh, param))
         self.counts = None
 
     def close(self) -> None:
