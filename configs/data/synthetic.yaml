@@ -64,3 +64,10 @@ world:
   recovery_prob: 0.2
   recovery_offset_frac: [0.5, 1]
   recovery_heading_deg: 45
+  # rollout poses: states of perturbed expert rollouts at the decision rate (corners, overshoots)
+  rollout_prob: 0.5
+  rollout_length_m: 2.0
+  rollout_perturb_prob: 0.05
+  rollout_perturb_s: [0.2, 1.0]
+  # labels
+  expert_lookahead_m: 0.35

@@ -156,6 +156,19 @@ class WorldConfig:
         (0.5, 1.0), (0.0, 1.0), "frame", "recovery poses: lateral offset as a fraction of half lane + band")
     recovery_heading_deg: float = _number(
         45.0, (0.0, 90.0), "frame", "recovery poses: heading offset drawn uniformly up to this (degrees)")
+    rollout_prob: float = _number(
+        0.5, (0.0, 1.0), "frame", "share of poses taken from perturbed expert rollouts at the decision rate "
+        "(through corners, overshoots and recoveries; spn_torch/lane/world/rollouts.py)")
+    rollout_length_m: float = _number(
+        2.0, (0.1, 20.0), "track", "rollouts: metres each rollout drives from a normal pose")
+    rollout_perturb_prob: float = _number(
+        0.05, (0.0, 1.0), "frame", "rollouts: chance per decision that a perturbation (a random action) starts")
+    rollout_perturb_s: tuple[float, float] = _range(
+        (0.2, 1.0), (0.0, 5.0), "frame", "rollouts: how long a perturbation holds its random action (s)")
+    # ----- labels -------------------------------------------------------------------
+    expert_lookahead_m: float = _number(
+        0.35, (0.1, 1.0), "frame", "the labelling expert's lookahead (m): it steers at the centreline point this "
+        "far ahead (0.25 drove sharp corners late at 300 ms latency)")
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

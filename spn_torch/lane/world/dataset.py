@@ -24,7 +24,7 @@ def make_dataset(
     n_tracks: int = 8,
     camera: Camera | None = None,
     overrides: Mapping[str, Any] | None = None,
-    lookahead: float = 0.25,
+    lookahead: float | None = None,
     deadband: float = 0.2,
     heading_std: float | None = None,
     return_info: bool = False,
@@ -37,7 +37,8 @@ def make_dataset(
     several) or ``n_tracks`` procedural tracks drawn from it, poses (normal and recovery) from
     :func:`world_poses`, labels from :func:`expert_actions`, one appearance per frame from
     :func:`sample_appearance` (with ``overrides`` replacing fields). ``heading_std`` (rad)
-    overrides ``world.heading_std_deg``. Deterministic for the seed. ``return_info=True`` adds
+    overrides ``world.heading_std_deg``; ``lookahead`` (m; None: ``world.expert_lookahead_m``) and
+    ``deadband`` (rad) are the labelling expert's. Deterministic for the seed. ``return_info=True`` adds
     a dict with ``poses`` (n, 3), ``track_index`` (n,), ``recovery`` (n,) bool and ``tracks``.
     """
     w = WorldConfig.from_mapping(world, where="world") if not isinstance(world, WorldConfig) else world
@@ -75,7 +76,7 @@ def label_and_render(
     world: WorldConfig | None = None,
     camera: Camera | None = None,
     overrides: Mapping[str, Any] | None = None,
-    lookahead: float = 0.25,
+    lookahead: float | None = None,
     deadband: float = 0.2,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Frames uint8 ``(n, 45, 80, 3)`` and expert labels int64 ``(n,)`` of ``poses`` ``(n, 3)`` on
@@ -84,6 +85,7 @@ def label_and_render(
     w = world or WorldConfig()
     camera = camera or Camera()
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    lookahead = w.expert_lookahead_m if lookahead is None else lookahead
     labels = expert_actions(track, poses, lookahead=lookahead, deadband=deadband)
     apps = [sample_appearance(rng, w, camera) for _ in range(len(poses))]
     if overrides:

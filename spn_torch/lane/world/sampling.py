@@ -11,9 +11,11 @@ from spn_torch.lane.world.appearance import FLOOR_PATTERNS, Appearance
 from spn_torch.lane.world.camera import Camera
 from spn_torch.lane.world.config import WorldConfig
 from spn_torch.lane.world.procedural import procedural_track
+from spn_torch.lane.world.rollouts import rollout_poses
 from spn_torch.lane.world.track import Track
 
 DEFAULT_WORLD = WorldConfig()
+ROLLOUT_POSES_PER_RUN = 30  # rollout poses drawn per rollout (more rollouts: more varied starts)
 
 
 def _pick(weights: tuple[tuple[str, float], ...], rng: np.random.Generator) -> str:
@@ -113,7 +115,10 @@ def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConf
     half lane, Gaussian heading offset (``heading_std_deg``). Recovery poses (share
     ``recovery_prob``): lateral offset ``recovery_offset_frac`` x (half lane + band) to either
     side, heading offset uniform within +-``recovery_heading_deg``. Either kind drives the
-    track the other way round with probability ``reverse_prob``.
+    track the other way round with probability ``reverse_prob``. Rollout poses (share
+    ``rollout_prob``) replace either kind: states of perturbed expert rollouts
+    (:func:`~.rollouts.rollout_poses`) started from the first normal poses, one rollout per
+    :data:`ROLLOUT_POSES_PER_RUN` rollout poses.
     """
     w = world or DEFAULT_WORLD
     s = rng.uniform(0, track.length, n)
@@ -126,4 +131,14 @@ def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConf
     rec_h = rng.uniform(-1, 1, n) * math.radians(w.recovery_heading_deg)
     d = np.where(recovery, rec_d, normal_d)
     h = np.where(recovery, rec_h, normal_h) + np.where(rng.random(n) < w.reverse_prob, np.pi, 0.0)
-    return track.pose_at(s, d, h), recovery
+    poses = track.pose_at(s, d, h)
+    if w.rollout_prob > 0:  # drawn only when on, so rollout_prob=0 keeps the earlier draws bit for bit
+        rolled = rng.random(n) < w.rollout_prob
+        m = int(rolled.sum())
+        if m:
+            starts = poses[~recovery][: max(1, math.ceil(m / ROLLOUT_POSES_PER_RUN))]
+            starts = starts if len(starts) else poses[:1]
+            poses[rolled] = rollout_poses(track, m, rng, starts, w.rollout_length_m, w.rollout_perturb_prob,
+                                          w.rollout_perturb_s, w.expert_lookahead_m)
+            recovery = recovery & ~rolled
+    return poses, recovery
