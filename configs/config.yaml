@@ -28,12 +28,14 @@ closed_loop:
   heldout_kinds: [blocks, polygon]           # held-out procedural tracks KIND:SEED (sharp corners)
   heldout_seeds: [0]                         # evaluation seeds < 1000; tune on seeds >= 1000
   seeds: [0]                                 # simulation seeds per track
-  distance_m: 0.6                            # metres per run (null: `laps` whole laps); 5 runs x 0.6 m add
-                                             # ~13 s to train.py (docs/simulator.md); more in the benchmark
+  distance_m: 0.8                            # metres per run (null: `laps` whole laps): through the corner
+                                             # and out of it (docs/simulator.md); whole laps in the benchmark
   laps: 1
   start: sharpest                            # where runs on `tracks` start: zero (the track's start) or
   heldout_start: sharpest                    # sharpest (lead_m before its sharpest turn); held-out runs
-  lead_m: 0.25
+  lead_m: 0.3
+  start_offset_frac: 0.35                    # sharpest starts: lateral offset (fraction of the half lane)
+                                             # towards the inside of the turn (0: centred)
   appearance: default                        # default | sample
   timeout_s: 120                             # wall-clock limit of the whole evaluation
   decision: {confidence_floor: 0.0, slow_factor: 0.5, ood_action: ignore, ood_patience: 1}

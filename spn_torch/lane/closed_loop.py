@@ -86,7 +86,9 @@ class ClosedLoopConfig:
     noise); ``distance_m``: metres driven per run (None: ``laps`` whole laps); ``start`` (for
     ``tracks``) and ``heldout_start`` (for the held-out ones): ``zero`` (the track's own start)
     or ``sharpest`` (``lead_m`` metres before the track's sharpest turn, so that a short run
-    contains its hardest corner); ``appearance``
+    contains its hardest corner, offset ``start_offset_frac`` of the half lane towards the
+    inside of that turn: a centred start hid corner failures that a slightly off-centre
+    approach shows); ``appearance``
     ``default`` or ``sample``; ``timeout_s``: wall-clock limit of the whole evaluation;
     ``decision``: the robot's decision rule settings."""
 
@@ -100,6 +102,7 @@ class ClosedLoopConfig:
     start: str = "sharpest"
     heldout_start: str = "sharpest"
     lead_m: float = 0.25
+    start_offset_frac: float = 0.0
     appearance: str = "default"
     timeout_s: float = 120.0
     decision: DecisionConfig = DecisionConfig()
@@ -127,6 +130,9 @@ class ClosedLoopConfig:
                 raise ValueError(f"{key} must be 'zero' or 'sharpest', got {getattr(self, key)!r}")
         if not _number(self.lead_m, 0.0):
             raise ValueError(f"lead_m must be a number of metres >= 0, got {self.lead_m!r}")
+        if not (_number(self.start_offset_frac, 0.0) and self.start_offset_frac <= 0.9):
+            raise ValueError(f"start_offset_frac must be a number in [0, 0.9] (a fraction of the half lane), got "
+                             f"{self.start_offset_frac!r}")
         if self.appearance not in ("default", "sample"):
             raise ValueError(f"appearance must be 'default' or 'sample', got {self.appearance!r}")
         if not _number(self.timeout_s, 1e-9):
@@ -142,10 +148,23 @@ class ClosedLoopConfig:
     def sim_config(self, device: DeviceConfig, track: Track, group: str) -> SimConfig:
         """The simulator settings of a run on ``track`` of ``group`` (seed 0)."""
         where = self.start if group == "paper" else self.heldout_start
-        start = 0.0 if where == "zero" else (sharpest_turn_s(track) - self.lead_m) % track.length
+        offset = 0.0
+        if where == "zero":
+            start = 0.0
+        else:
+            corner = sharpest_turn_s(track)
+            start = (corner - self.lead_m) % track.length
+            offset = self.start_offset_frac * track.lane_width / 2 * turn_sign(track, corner)
         return SimConfig(laps=self.laps, distance=self.distance_m, appearance=self.appearance, start_s=start,
+                         start_offset=offset,
                          frame_period=device.frame_period_s, decision=self.decision,
                          policy_timeout=min(60.0, self.timeout_s))
+
+
+def turn_sign(track: Track, s: float, half_window: float = 0.15) -> float:
+    """+1 where the centreline turns left about arc length ``s`` (m), -1 where it turns right."""
+    h = track.pose_at(np.array([s - half_window, s + half_window]) % track.length)[:, 2]
+    return 1.0 if math.sin(h[1] - h[0]) >= 0 else -1.0
 
 
 def _number(v: Any, low: float) -> bool:
