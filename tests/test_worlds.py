@@ -45,10 +45,14 @@ CONTEXT = {
     "shadow_strength": {"shadow_count": 2},
     "shadow_softness": {"shadow_count": 2, "shadow_strength": 0.6},
     "motion_blur_px": {"motion_blur_prob": 1.0},
-    "lateral_frac": {"recovery_prob": 0.0},
-    "heading_std_deg": {"recovery_prob": 0.0},
-    "recovery_offset_frac": {"recovery_prob": 1.0},
-    "recovery_heading_deg": {"recovery_prob": 1.0},
+    "lateral_frac": {"recovery_prob": 0.0, "rollout_prob": 0.0},
+    "heading_std_deg": {"recovery_prob": 0.0, "rollout_prob": 0.0},
+    "recovery_offset_frac": {"recovery_prob": 1.0, "rollout_prob": 0.0},
+    "recovery_heading_deg": {"recovery_prob": 1.0, "rollout_prob": 0.0},
+    "rollout_length_m": {"rollout_prob": 1.0},
+    "rollout_perturb_prob": {"rollout_prob": 1.0},
+    "rollout_perturb_s": {"rollout_prob": 1.0, "rollout_perturb_prob": 0.5},
+    "expert_lookahead_m": {"rollout_prob": 1.0},  # moves the rollouts; its labels: test_rollout_poses...
 }
 TRACK_FIELDS = [k for k, s in FIELDS.items() if s.per == "track"]
 
@@ -138,7 +142,7 @@ def test_data_config_world_reaches_the_frames():
 
 def test_recovery_poses_get_the_experts_corrective_label():
     track = square_track()  # 2.4 m sides; arc length 0.3-2.0 of each side is straight ahead
-    world = WorldConfig.from_mapping({"recovery_prob": 1.0, "reverse_prob": 0.0})
+    world = WorldConfig.from_mapping({"recovery_prob": 1.0, "reverse_prob": 0.0, "rollout_prob": 0.0})
     poses, recovery = world_poses(track, 1500, np.random.default_rng(1), world)
     assert recovery.all()
     s, d, tangent = track.project(poses[:, :2])
@@ -155,7 +159,7 @@ def test_recovery_poses_get_the_experts_corrective_label():
     # the data set labels its recovery frames with the same expert
     frames, y, info = make_dataset(30, seed=4, track=track, world={"recovery_prob": 0.5}, return_info=True)
     assert 0 < info["recovery"].sum() < 30
-    assert np.array_equal(y, expert_actions(track, info["poses"]))
+    assert np.array_equal(y, expert_actions(track, info["poses"], lookahead=DEFAULT.expert_lookahead_m))
     assert set(np.unique(y[info["recovery"]])) <= {UP, LEFT, RIGHT}
 
 
@@ -176,3 +180,42 @@ def test_blocks_tracks_have_sharp_corners_both_ways():
     corners = turn[np.abs(turn) > 0.1]
     assert np.allclose(np.abs(corners), np.pi / 2, atol=1e-6)
     assert (corners > 0).sum() > (corners < 0).sum() > 0  # left turns (counterclockwise loop) and right turns
+
+
+def test_rollout_poses_reach_the_corner_states_and_get_the_experts_label():
+    """Rollouts through the square's sharp corners visit what centreline sampling never does:
+    headings turned part-way along the corner (40-75 degrees off the nearest tangent) and the
+    overshoot wedge beyond the corner's outer edge (nearest centreline point the vertex)."""
+    track = square_track()  # corners at (+-1.2, +-1.2)
+    on = WorldConfig.from_mapping({"rollout_prob": 1.0, "recovery_prob": 0.0})
+    off = WorldConfig.from_mapping({"rollout_prob": 0.0, "recovery_prob": 0.0})
+
+    def corner_states(world):
+        poses, _ = world_poses(track, 3000, np.random.default_rng(7), world)
+        s, d, tangent = track.project(poses[:, :2], heading=poses[:, 2])
+        h = np.abs((poses[:, 2] - tangent + np.pi) % (2 * np.pi) - np.pi)
+        h = np.minimum(h, np.pi - h)  # either driving direction
+        turned = (h > math.radians(40)) & (h < math.radians(75))
+        wedge = (np.abs(poses[:, 0]) > 1.22) & (np.abs(poses[:, 1]) > 1.22)  # beyond a vertex (+-1.2, +-1.2)
+        return poses, turned.mean(), wedge.mean()
+
+    poses, turned_on, wedge_on = corner_states(on)
+    _, turned_off, wedge_off = corner_states(off)
+    assert turned_on > 0.03 and turned_off < 0.01, (turned_on, turned_off)
+    assert wedge_on > 0.005 and wedge_off == 0.0, (wedge_on, wedge_off)
+    # every rollout state stays on the marked track and the data labels it with the world's expert
+    _, d, _ = track.project(poses[:, :2], heading=poses[:, 2])
+    assert np.abs(d).max() <= track.lane_width / 2 + track.band_width + 1e-9
+    world = {"rollout_prob": 1.0, "expert_lookahead_m": 0.5}
+    _, y, info = make_dataset(40, seed=4, track=track, world=world, return_info=True)
+    assert np.array_equal(y, expert_actions(track, info["poses"], lookahead=0.5))
+    assert not np.array_equal(y, expert_actions(track, info["poses"], lookahead=0.15))
+
+
+def test_rollout_prob_zero_keeps_the_earlier_draws():
+    """With rollouts off the pose draws are those of a world without rollout fields."""
+    track = square_track()
+    a, ra = world_poses(track, 200, np.random.default_rng(3), WorldConfig.from_mapping({"rollout_prob": 0.0}))
+    b, rb = world_poses(track, 200, np.random.default_rng(3), WorldConfig.from_mapping(
+        {"rollout_prob": 0.0, "rollout_length_m": 9.0, "rollout_perturb_prob": 1.0}))
+    assert np.array_equal(a, b) and np.array_equal(ra, rb)
