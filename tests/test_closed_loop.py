@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from dataclasses import replace
 
 import pytest
 
@@ -13,6 +14,7 @@ from spn_torch.lane.closed_loop import (ClosedLoopConfig, DeviceConfig, closed_l
                                         score_line)
 from spn_torch.lane.run_settings import SettingsError, settings_from_mapping
 from spn_torch.lane.sim_tracks import load_track, sharpest_turn_s
+from spn_torch.lane.world.track import Track
 
 SMALL = {"tracks": ["square"], "heldout_kinds": ["polygon"], "heldout_seeds": [0], "distance_m": 1.5, "start": "zero",
          "lead_m": 0.5}
@@ -79,6 +81,22 @@ def test_every_default_run_contains_a_corner(tmp_path):
     assert r["status"] == "ok" and len(r["runs"]) == 5, r.get("error")
     assert [x["finished"] for x in r["runs"]] == [False] * 5 and r["overall"]["finished"] == 0.0
     assert all(x["start_s"] > 0 for x in r["runs"])
+
+
+def test_sharpest_starts_are_off_centre_towards_the_inside_of_the_turn():
+    """A centred start hid the old default policy's square failure; runs start
+    ``start_offset_frac`` of the half lane towards the inside of the sharpest turn."""
+    cfg = ClosedLoopConfig()
+    square = load_track("square")  # counterclockwise: left turns, inside = left = positive offset
+    sim = cfg.sim_config(load_device("pi3"), square, "paper")
+    assert sim.start_offset == pytest.approx(0.35 * square.lane_width / 2) and sim.start_offset > 0
+    mirrored = Track(square.centerline[::-1].copy(), square.lane_width, square.band_width, name="cw")
+    assert cfg.sim_config(load_device("pi3"), mirrored, "paper").start_offset == pytest.approx(-sim.start_offset)
+    centred = replace(cfg, start_offset_frac=0.0).sim_config(load_device("pi3"), square, "paper")
+    assert centred.start_offset == 0.0
+    assert replace(cfg, start="zero").sim_config(load_device("pi3"), square, "paper").start_offset == 0.0
+    with pytest.raises(SettingsError, match=r"closed_loop\.start_offset_frac must be a number in \[0, 0\.9\]"):
+        settings_from_mapping(ClosedLoopConfig, {"start_offset_frac": 1.5}, "closed_loop")
 
 
 @pytest.mark.parametrize("make, block, message", [

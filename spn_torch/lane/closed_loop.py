@@ -97,12 +97,12 @@ class ClosedLoopConfig:
     heldout_kinds: tuple[str, ...] = ("blocks", "polygon")
     heldout_seeds: tuple[int, ...] = (0,)
     seeds: tuple[int, ...] = (0,)
-    distance_m: float | None = 0.6
+    distance_m: float | None = 0.8
     laps: int = 1
     start: str = "sharpest"
     heldout_start: str = "sharpest"
-    lead_m: float = 0.25
-    start_offset_frac: float = 0.0
+    lead_m: float = 0.3
+    start_offset_frac: float = 0.35
     appearance: str = "default"
     timeout_s: float = 120.0
     decision: DecisionConfig = DecisionConfig()
@@ -193,7 +193,8 @@ def _run_record(spec: str, group: str, seed: int, r: SimResult) -> dict[str, Any
     m = r.metrics
     return {"track": spec, "group": group, "seed": seed, "status": m.get("status"),
             "finished": bool(m.get("finished")), "in_lane": float(m.get("in_lane_pct", 0.0)) / 100.0,
-            "start_s": m.get("config", {}).get("start_s"), "progress_m": m.get("progress_m"), "off_lane_events": m.get("off_lane_events"),
+            "start_s": m.get("config", {}).get("start_s"), "start_offset_m": m.get("config", {}).get("start_offset"),
+            "progress_m": m.get("progress_m"), "off_lane_events": m.get("off_lane_events"),
             "lost": m.get("lost"), "error": m.get("error")}
 
 
