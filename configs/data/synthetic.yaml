@@ -67,7 +67,7 @@ world:
   # rollout poses: states of perturbed expert rollouts at the decision rate (corners, overshoots)
   rollout_prob: 0.5
   rollout_length_m: 2.0
-  rollout_perturb_prob: 0.05
+  rollout_perturb_prob: 0.1
   rollout_perturb_s: [0.2, 1.0]
   # labels
   expert_lookahead_m: 0.35

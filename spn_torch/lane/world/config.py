@@ -162,7 +162,7 @@ class WorldConfig:
     rollout_length_m: float = _number(
         2.0, (0.1, 20.0), "track", "rollouts: metres each rollout drives from a normal pose")
     rollout_perturb_prob: float = _number(
-        0.05, (0.0, 1.0), "frame", "rollouts: chance per decision that a perturbation (a random action) starts")
+        0.1, (0.0, 1.0), "frame", "rollouts: chance per decision that a perturbation (a random action) starts")
     rollout_perturb_s: tuple[float, float] = _range(
         (0.2, 1.0), (0.0, 5.0), "frame", "rollouts: how long a perturbation holds its random action (s)")
     # ----- labels -------------------------------------------------------------------
