@@ -44,7 +44,7 @@ def test_visited_states_are_labelled_by_the_expert(tmp_path):
     assert frames.shape == (15, 45, 80, 3) and frames.dtype == np.uint8
     rng = np.random.default_rng(0)
     keep = np.sort(rng.permutation(len(poses))[:15])  # the same draw relabelled_states makes
-    assert np.array_equal(labels, expert_actions(track, poses[keep]))
+    assert np.array_equal(labels, expert_actions(track, poses[keep], lookahead=WorldConfig().expert_lookahead_m))
 
 
 def _fake_train(calls: list, policy: str):
