@@ -173,14 +173,10 @@ def test_hard_em_counts_and_m_step_by_hand():
     from spn_torch.learning import WeightLearningConfig
     from spn_torch.learning.tensorized import TensorizedHardEM, TensorizedModel
 
-    cfg = ConvSPNConfig(components=2, channels=(), patches=((1, 2),), shared_stages=0, init_noise=0.0, leaf_init="uniform")
-    net = build_convspn(cfg, 1, 2, 2, 3, dtype=torch.float64)
-    p = torch.tensor([[[0.8, 0.1], [0.2, 0.9]], [[0.7, 0.1], [0.3, 0.9]]], dtype=torch.float64)  # (W, level, K)
-    w = torch.tensor([[0.6, 0.4], [0.3, 0.7], [0.5, 0.5]], dtype=torch.float64)
-    with torch.no_grad():
-        net.leaf.logits.copy_(torch.log(p).unsqueeze(0))
-        net.stages[0].sum.logits.copy_(torch.log(w).view(1, 1, 3, 2))
-    rows = torch.tensor([[0, 0, 0], [1, 1, 1], [0, 1, 2]])
+    from convspn_hand import HAND_ROWS, hand_convspn
+
+    net, w = hand_convspn()
+    rows = HAND_ROWS
     leaf, edges, prior = net.mpe_counts(rows)
     expected_leaf = torch.zeros(1, 2, 2, 2, dtype=torch.float64)
     expected_leaf[0, 0, 0, 0] = 2  # pixel 0 level 0 by component 0: rows 1 and 3
