@@ -109,6 +109,14 @@ def test_recorder_killed_mid_session_keeps_flushed_frames(tmp_path: Path) -> Non
     assert any((d == want).all() for d in data[:5]) or len(data) > 0
 
 
+def _recorded_frames(session: Path) -> int:
+    """Frames the recorder has committed to ``session`` so far (0 while it starts up)."""
+    try:
+        return len(read_catalog(session)[1])
+    except Exception:  # noqa: BLE001 - not written yet or mid-write: keep polling
+        return 0
+
+
 @pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_recorder_signal_exits_cleanly(tmp_path: Path, sig, code) -> None:
     src = tmp_path / "src"
@@ -121,7 +129,11 @@ def test_recorder_signal_exits_cleanly(tmp_path: Path, sig, code) -> None:
         cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)), stdin=subprocess.PIPE, stderr=subprocess.PIPE)
     proc.stdin.write(b"d")
     proc.stdin.flush()
-    time.sleep(1.0)
+    # signal once the loop records (its handlers are installed by then): a fixed sleep raced the
+    # child's start-up on a loaded machine and killed it before the handlers existed
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None and not _recorded_frames(tmp_path / "rec" / "s"):
+        time.sleep(0.1)
     proc.send_signal(sig)
     assert proc.wait(10) == code, proc.stderr.read().decode()
     assert json.loads((tmp_path / "rec" / "s" / "manifest.json").read_text())["closed"] is True
