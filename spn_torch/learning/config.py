@@ -84,7 +84,17 @@ class WeightLearningConfig:
             networks: ``log P(y | x) + lambda * log P(x, y) / num_vars`` (0: purely discriminative).
         monitor_rows: the per-epoch training metrics (history, TensorBoard, progress bar) are
             measured on the first ``monitor_rows`` training rows (0: all rows); validation
-            always uses every validation row.
+            uses every validation row unless ``val_rows`` is set.
+        max_seconds: wall-clock budget of the whole call (setup, updates and per-epoch
+            evaluations; 0: none). Checked before every mini-batch, keeping back the time the
+            last per-epoch evaluation took: when it runs out the current epoch ends early, is
+            measured and training stops with ``History.stopped == "time_budget"``; with
+            validation rows the network ends with the best validation objective's parameters.
+        epoch_rows: training rows per epoch (0: all). Each epoch takes the next ``epoch_rows``
+            rows of a running shuffled order (reshuffled when used up), so large data sets get
+            shorter epochs, evaluated (and early-stopped) more often, and every row is used.
+        val_rows: per-epoch validation metrics (model selection, early stopping) on a fixed
+            random subset of this many validation rows drawn with ``seed`` (0: all rows).
     """
 
     method: str = "g"
@@ -104,6 +114,9 @@ class WeightLearningConfig:
     reduce: bool = True
     hybrid: float = 0.0
     monitor_rows: int = 0
+    max_seconds: float = 0.0
+    epoch_rows: int = 0
+    val_rows: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", parse_method(self.method))
@@ -128,6 +141,10 @@ class WeightLearningConfig:
         _check(_int(self.seed), "seed", self.seed, "an integer")
         _check(_finite(self.hybrid) and self.hybrid >= 0, "hybrid", self.hybrid, "a finite number >= 0")
         _check(_int(self.monitor_rows) and self.monitor_rows >= 0, "monitor_rows", self.monitor_rows, "an integer >= 0")
+        _check(_finite(self.max_seconds) and self.max_seconds >= 0, "max_seconds", self.max_seconds,
+               "a finite number of seconds >= 0 (0: no budget)")
+        _check(_int(self.epoch_rows) and self.epoch_rows >= 0, "epoch_rows", self.epoch_rows, "an integer >= 0 (0: all rows)")
+        _check(_int(self.val_rows) and self.val_rows >= 0, "val_rows", self.val_rows, "an integer >= 0 (0: all rows)")
 
     @property
     def discriminative(self) -> bool:
