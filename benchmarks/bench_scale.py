@@ -57,6 +57,12 @@ def _compose(overrides: Sequence[str]) -> dict:
         return OmegaConf.to_container(compose("config", overrides=list(overrides)), resolve=True)
 
 
+def _cpu_seconds() -> float:
+    """User + system CPU seconds of this process so far."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return round(ru.ru_utime + ru.ru_stime, 1)
+
+
 def _peak_mb() -> dict[str, float]:
     """Peak resident set of this process and of its waited-for children, MB (Linux: ru_maxrss in KiB)."""
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -126,6 +132,10 @@ def train(folder: Path, run_dir: Path, overrides: Sequence[str]) -> dict[str, An
             "total_seconds", "edges", "sum_nodes", "accuracy", "validation_accuracy", "train_accuracy", "ms_per_frame")
     out = {k: m.get(k) for k in keys}
     out["n_train_augmented"] = (m.get("augment") or {}).get("n_train_augmented")
+    hist = m.get("weight_history") or {}
+    out["weights_stopped"], out["best_epoch"] = hist.get("stopped"), hist.get("best_epoch")
+    out["weight_rows"] = sum(hist.get("rows") or [])
+    out["cpu_seconds"] = _cpu_seconds()  # the whole child, all threads (the machine may be shared)
     out.update(_peak_mb())
     return out
 

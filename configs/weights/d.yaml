@@ -12,3 +12,6 @@ learn_leaves: ${oc.select:structure.weights.d.learn_leaves,false}
 renormalize: true
 monitor_rows: ${oc.select:structure.weights.d.monitor_rows,0}   # training rows the per-epoch metrics use (0: all)
 hybrid: ${oc.select:structure.weights.d.hybrid,0.0}   # weight of log P(x, y) / num_vars added to the CLL (tensorized networks)
+max_seconds: ${oc.select:structure.weights.d.max_seconds,0.0}   # wall-clock budget of weight learning, s (0: none); keeps the best validation parameters
+epoch_rows: ${oc.select:structure.weights.d.epoch_rows,0}   # training rows per epoch, from a running shuffled order (0: all)
+val_rows: ${oc.select:structure.weights.d.val_rows,0}   # validation rows (fixed random subset) the per-epoch selection uses (0: all)

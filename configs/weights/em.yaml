@@ -7,3 +7,6 @@ smoothing: ${oc.select:structure.weights.em.smoothing,1.0}
 patience: ${oc.select:structure.weights.em.patience,0}
 learn_leaves: ${oc.select:structure.weights.em.learn_leaves,false}
 monitor_rows: ${oc.select:structure.weights.em.monitor_rows,0}
+max_seconds: ${oc.select:structure.weights.em.max_seconds,0.0}   # wall-clock budget of weight learning, s (0: none); keeps the best validation parameters
+epoch_rows: ${oc.select:structure.weights.em.epoch_rows,0}   # training rows per epoch, from a running shuffled order (0: all)
+val_rows: ${oc.select:structure.weights.em.val_rows,0}   # validation rows (fixed random subset) the per-epoch selection uses (0: all)

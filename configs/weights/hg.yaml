@@ -11,3 +11,6 @@ patience: ${oc.select:structure.weights.hg.patience,0}
 learn_leaves: ${oc.select:structure.weights.hg.learn_leaves,false}
 renormalize: true
 monitor_rows: ${oc.select:structure.weights.hg.monitor_rows,0}   # training rows the per-epoch metrics use (0: all)
+max_seconds: ${oc.select:structure.weights.hg.max_seconds,0.0}   # wall-clock budget of weight learning, s (0: none); keeps the best validation parameters
+epoch_rows: ${oc.select:structure.weights.hg.epoch_rows,0}   # training rows per epoch, from a running shuffled order (0: all)
+val_rows: ${oc.select:structure.weights.hg.val_rows,0}   # validation rows (fixed random subset) the per-epoch selection uses (0: all)

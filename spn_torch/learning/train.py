@@ -21,6 +21,7 @@ from spn_torch.network import CompiledSPN
 from spn_torch.tensorized.network import TensorizedSPN
 
 Network = Union[CompiledSPN, TensorizedSPN]
+_clock = time.perf_counter  # the wall clock of epoch times and of the time budget (tests replace it)
 
 
 def make_model(spn: Network, class_var: int, num_classes: int, config: WeightLearningConfig) -> TrainableModel:
@@ -158,7 +159,7 @@ def train_weights(
         check_rows(x_val, spn.num_vars, class_var, num_classes, "x_val")
 
     key = "cll" if cfg.discriminative else "ll"
-    clock = time.perf_counter()  # the start of the time budget (max_seconds)
+    clock = _clock()  # the start of the time budget (max_seconds)
     history = History()
     log_start(writer, spn, cfg.to_dict())
     if cfg.method != "s" and cfg.epochs > 0 and isinstance(spn, CompiledSPN):
@@ -166,23 +167,23 @@ def train_weights(
     model = make_model(spn, class_var, num_classes, cfg)
     train_data = model.prepare(x)
     val_data = _val_subset(model.prepare(x_val), cfg.val_rows, cfg.seed) if x_val is not None else None
-    history.setup_seconds = time.perf_counter() - clock
+    history.setup_seconds = _clock() - clock
 
     monitor = _head(train_data, cfg.monitor_rows)
     eval_seconds = 0.0  # what the last per-epoch evaluation took: kept back from the budget
 
     def measure(epoch: int, seconds: float, rows: int) -> dict:
         nonlocal eval_seconds
-        t0 = time.perf_counter()
+        t0 = _clock()
         train = model.evaluate(monitor)
         val = model.evaluate(val_data) if val_data is not None else None
         rec = history.append(epoch, train, val, seconds, cfg.lr, rows)
         log_epoch(writer, model.net, rec)
-        eval_seconds = time.perf_counter() - t0
+        eval_seconds = _clock() - t0
         return rec
 
     def out_of_time() -> bool:
-        return cfg.max_seconds > 0 and time.perf_counter() - clock + eval_seconds >= cfg.max_seconds
+        return cfg.max_seconds > 0 and _clock() - clock + eval_seconds >= cfg.max_seconds
 
     rec = measure(0, 0.0, 0)
     if cfg.method == "s" or cfg.epochs == 0:
@@ -200,7 +201,7 @@ def train_weights(
     device = model.device
     try:
         for epoch in range(1, cfg.epochs + 1):
-            start = time.perf_counter()
+            start = _clock()
             rows_done, timed_out = 0, False
             for batch in _batches(model, train_data, cfg, gen, epoch_rows):
                 if out_of_time():
@@ -216,7 +217,7 @@ def train_weights(
             learner.end_epoch()
             if device.type == "cuda":
                 torch.cuda.synchronize(device)
-            rec = measure(epoch, time.perf_counter() - start, rows_done)
+            rec = measure(epoch, _clock() - start, rows_done)
             bar.update(rec)
             history.best_epoch = epoch
             if keep_best:
