@@ -20,6 +20,8 @@
    the rest = calibration + export + latency + closed loop), the peak resident memory of each
    child (``resource.getrusage(RUSAGE_SELF).ru_maxrss`` taken in the child at its end, and
    ``RUSAGE_CHILDREN`` for processes it started), edges, sum nodes, test accuracy and ms/frame;
+   the CPU seconds of the train child (``ru_utime + ru_stime``: on a shared machine wall time
+   overstates the work), the weight learning's stop reason, kept epoch and rows trained;
    one markdown row is printed and appended to ``<out>/scale.md``.
 
 Run it with ``nice`` and ``timeout`` on a shared machine; a child killed by the timeout or the OOM
@@ -44,7 +46,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 HEADER = ("| date | frames (train/test) | overrides | data s | preprocess s | structure s | compile s | weights s "
-          "| rest s | total s | peak MB (train) | peak MB (render) | edges | sum nodes | accuracy | ms/frame | status |")
+          "| rest s | total s | CPU s (train) | weights stop (best epoch, rows) | peak MB (train) | peak MB (render) | edges | sum nodes | accuracy | ms/frame | status |")
 RULE = "|" + "---|" * (HEADER.count("|") - 1)
 
 
@@ -171,7 +173,9 @@ def row(date: str, frames: int, test_frames: int, overrides: Sequence[str], t: d
     peak_train = max(t.get("peak_mb", 0), t.get("children_peak_mb", 0)) if t else None
     peak_render = max(r.get("peak_mb", 0), r.get("children_peak_mb", 0)) if r and "peak_mb" in r else None
     cells = [date, f"{frames}/{test_frames}", "`" + " ".join(overrides) + "`" if overrides else "(default)",
-             *(_fmt(t.get(k)) for k in stages), _fmt(rest), _fmt(t.get("total_seconds")), _fmt(peak_train, 0),
+             *(_fmt(t.get(k)) for k in stages), _fmt(rest), _fmt(t.get("total_seconds")), _fmt(t.get("cpu_seconds")),
+             f"{t['weights_stopped']} ({t.get('best_epoch')}, {t.get('weight_rows')})" if t.get("weights_stopped") else "-",
+             _fmt(peak_train, 0),
              _fmt(peak_render, 0), _fmt(t.get("edges")), _fmt(t.get("sum_nodes")), _fmt(t.get("accuracy"), 3),
              _fmt(t.get("ms_per_frame"), 3), status]
     return "| " + " | ".join(cells) + " |"
