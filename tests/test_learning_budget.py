@@ -38,7 +38,7 @@ def test_budget_stops_training_and_keeps_the_best_parameters(monkeypatch):
     monkeypatch.setattr(train_mod, "_clock", FakeClock(0.01))
     spn, x, x_val = _problem()
     # the validation CLL of this run rises, then falls and wobbles: the best epoch is not the last
-    cfg = WeightLearningConfig(method="d", lr=0.01, epochs=10_000, batch_size=10, max_seconds=3.0)
+    cfg = WeightLearningConfig(method="d", lr=0.02, epochs=10_000, batch_size=40, max_seconds=1.0)
     spn, hist = train_weights(spn, x, 0, 2, cfg, x_val=x_val)
     assert hist.stopped == "time_budget"
     assert 1 < len(hist) < 10_001
@@ -53,7 +53,7 @@ def test_budget_keeps_the_best_even_when_it_is_epoch_zero(monkeypatch):
     spn, x, x_val = _problem()
     before = _val_cll(spn, x_val, WeightLearningConfig(method="d"))
     # an absurd lr ruins the network in the first updates: the initial parameters must come back
-    cfg = WeightLearningConfig(method="d", lr=50.0, epochs=10_000, batch_size=10, max_seconds=2.0)
+    cfg = WeightLearningConfig(method="d", lr=50.0, epochs=10_000, batch_size=40, max_seconds=1.0)
     spn, hist = train_weights(spn, x, 0, 2, cfg, x_val=x_val)
     assert hist.stopped == "time_budget"
     best = max(range(len(hist)), key=lambda i: hist.val_cll[i])
