@@ -115,3 +115,24 @@ def test_bad_values_name_the_field(field, value):
         WeightLearningConfig(**{field: value})
     with pytest.raises(ConfigError, match=f"weights.*{field}"):
         weights_config({"seed": 0, "weights": {"method": "d", field: value}})
+
+
+def test_large_data_experiment_sets_the_bounded_fields():
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from spn_torch.lane.config_check import check_config
+
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    with initialize_config_dir(config_dir=str(configs), version_base=None):
+        cfg = OmegaConf.to_container(compose("config", overrides=["experiment=large_data", "data.dir=/x"]), resolve=True)
+    check_config(cfg)
+    w = weights_config(cfg)
+    assert (w.max_seconds, w.epoch_rows, w.val_rows, w.patience) == (450, 10000, 3000, 6)
+    assert cfg["data"]["source"] == "npy" and cfg["data"]["n_train"] is None and cfg["augment"]["copies"] == 0
+    with initialize_config_dir(config_dir=str(configs), version_base=None):
+        default = OmegaConf.to_container(compose("config"), resolve=True)
+    w0 = weights_config(default)
+    assert (w0.max_seconds, w0.epoch_rows, w0.val_rows) == (0.0, 0, 0)  # the 500-frame default: all off
