@@ -8,3 +8,6 @@ patience: ${oc.select:structure.weights.em.patience,0}
 learn_leaves: ${oc.select:structure.weights.em.learn_leaves,false}
 monitor_rows: ${oc.select:structure.weights.em.monitor_rows,0}
 em_step: ${oc.select:structure.weights.em.em_step,1.0}   # 1: batch EM (M-step per epoch); < 1: stepwise EM, M-step per mini-batch with this step size (convspn only)
+max_seconds: ${oc.select:structure.weights.em.max_seconds,0.0}   # wall-clock budget of weight learning, s (0: none); keeps the best validation parameters
+epoch_rows: ${oc.select:structure.weights.em.epoch_rows,0}   # training rows per epoch, from a running shuffled order (0: all)
+val_rows: ${oc.select:structure.weights.em.val_rows,0}   # validation rows (fixed random subset) the per-epoch selection uses (0: all)
