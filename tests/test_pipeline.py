@@ -90,13 +90,11 @@ def test_tiny_run_writes_metrics_and_policy(tiny_run) -> None:
         assert key in saved, key
     assert np.array(saved["confusion_matrix"]).sum() == 60
     assert 0.0 <= saved["accuracy"] <= 1.0 and saved["ms_per_frame"] > 0
-    # split by track (the synthetic default): round(0.2 * 3) = 1 whole track of the 3 held out
-    from spn_torch.lane.datasets import load_lane_data
-
-    tracks = load_lane_data(saved["config"]["data"]).train_tracks
-    assert saved["config"]["data"]["validation_split"] == "tracks"
-    assert saved["data"]["n_train"] + saved["data"]["n_valid"] == 150
-    assert saved["data"]["n_valid"] in np.bincount(tracks, minlength=3).tolist()
+    # stratified frame split (the synthetic default): round(0.2 * n_c) frames of each class c held out
+    assert saved["config"]["data"]["validation_split"] == "frames"
+    per_class = np.add(saved["data"]["train_label_counts"], saved["data"]["valid_label_counts"])
+    assert per_class.sum() == 150
+    assert saved["data"]["valid_label_counts"] == [int(round(0.2 * c)) for c in per_class]
     assert saved["validation_accuracy"] is not None and saved["weight_history"]["val_acc"][0] == saved["weight_history"]["val_acc"][0]
     assert saved["calibration"]["fitted_on"] == "validation" and saved["calibration"]["temperature"] > 0
     assert (run_dir / "policy.pt").is_file() and (run_dir / "policy.npz").is_file()

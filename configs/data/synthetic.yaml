@@ -11,7 +11,8 @@ n_train: 500
 n_test: 500
 n_valid: 0          # extra validation frames (0: none; else set validation_fraction: 0)
 validation_fraction: 0.2   # share of the training frames (frames) or tracks (tracks) held out for validation
-validation_split: tracks   # tracks: whole training tracks held out (like the test split); frames: stratified frames
+validation_split: frames   # frames: stratified frames; tracks: whole training tracks held out (like the test split),
+                           # which drove held-out worlds worse over 3 seeds (docs/benchmarks.md, "Validation split and driving")
 tracks: 8           # procedural tracks per split
 seed: ${seed}
 world:
