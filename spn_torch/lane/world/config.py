@@ -62,9 +62,10 @@ class WorldConfig:
 
     # ----- tracks -------------------------------------------------------------------
     track_kinds: tuple[tuple[str, float], ...] = _weights(
-        (("smooth", 1.0), ("blocks", 2.0), ("polygon", 1.0), ("wavy", 1.0)), "track",
+        (("smooth", 1.0), ("blocks", 2.0), ("polygon", 1.0), ("wavy", 1.0), ("crossing", 0.0)), "track",
         "shapes of the procedural tracks: smooth loops, blocks (90-degree corners both ways, hairpins, "
-        "notches, steps), polygons (sharp corners of 20-95 degrees), wavy (S-bends)")
+        "notches, steps), polygons (sharp corners of 20-95 degrees), wavy (S-bends), crossing (a figure eight: "
+        "the lane crosses itself once)")
     lane_width_m: tuple[float, float] = _range(
         (0.25, 0.42), (ROBOT_WIDTH, 1.5), "track", "free lane between the markings (m); at least the robot's width")
     band_width_m: tuple[float, float] = _range(
@@ -77,6 +78,8 @@ class WorldConfig:
         0.5, (0.0, 1.0), "track", "share of blocks / polygon corners left sharp (the rest rounded)")
     corner_radius_m: tuple[float, float] = _range(
         (0.3, 0.6), (0.05, 3.0), "track", "radius of the rounded corners (m; shrunk where edges are short)")
+    crossing_angle_deg: tuple[float, float] = _range(
+        (60.0, 120.0), (30.0, 150.0), "track", "angle at which a crossing track's branches cross (degrees)")
     # ----- markings -----------------------------------------------------------------
     tape_prob: float = _number(
         0.0, (0.0, 1.0), "frame", "share of frames whose markings are coloured tape instead of white paper")

@@ -61,9 +61,9 @@ def make_dataset(
         idx = np.flatnonzero(which == i)
         if len(idx) == 0:
             continue
-        p, rec = world_poses(tr, len(idx), rng, w)
+        p, rec, s = world_poses(tr, len(idx), rng, w, return_s=True)
         poses[idx], recovery[idx] = p, rec
-        frames[idx], labels[idx] = label_and_render(tr, p, rng, w, camera, overrides, lookahead, deadband)
+        frames[idx], labels[idx] = label_and_render(tr, p, rng, w, camera, overrides, lookahead, deadband, s_near=s)
     if return_info:
         return frames, labels, {"poses": poses, "track_index": which, "recovery": recovery, "tracks": tracks}
     return frames, labels
@@ -78,15 +78,17 @@ def label_and_render(
     overrides: Mapping[str, Any] | None = None,
     lookahead: float | None = None,
     deadband: float = 0.2,
+    s_near: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Frames uint8 ``(n, 45, 80, 3)`` and expert labels int64 ``(n,)`` of ``poses`` ``(n, 3)`` on
     ``track``: one appearance per frame drawn from ``world`` (default ``WorldConfig()``), as
-    :func:`make_dataset` renders its frames (DAgger relabels the states a policy visited with it)."""
+    :func:`make_dataset` renders its frames (DAgger relabels the states a policy visited with it).
+    ``s_near`` ``(n,)``: arc lengths the poses are known to be near (see :func:`expert_actions`)."""
     w = world or WorldConfig()
     camera = camera or Camera()
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     lookahead = w.expert_lookahead_m if lookahead is None else lookahead
-    labels = expert_actions(track, poses, lookahead=lookahead, deadband=deadband)
+    labels = expert_actions(track, poses, lookahead=lookahead, deadband=deadband, s_near=s_near)
     apps = [sample_appearance(rng, w, camera) for _ in range(len(poses))]
     if overrides:
         apps = [dataclasses.replace(a, **overrides) for a in apps]

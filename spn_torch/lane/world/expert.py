@@ -12,7 +12,8 @@ from spn_torch.lane.world.track import Track
 
 
 def expert_actions(
-    track: Track, poses: np.ndarray, lookahead: float = 0.25, deadband: float = 0.2
+    track: Track, poses: np.ndarray, lookahead: float = 0.25, deadband: float = 0.2,
+    s_near: np.ndarray | None = None,
 ) -> np.ndarray:
     """Expert labels for poses ``(n, 3)`` -> int64 ``(n,)``.
 
@@ -21,9 +22,17 @@ def expert_actions(
     along, and compute the bearing ``alpha`` of that point relative to the heading (this
     mixes heading error and lateral error). ``alpha > deadband`` -> LEFT,
     ``alpha < -deadband`` -> RIGHT, else UP.
+
+    ``s_near`` ``(n,)``: arc lengths the poses are known to be near (where they were drawn, or
+    where a tracked robot was): the projection then searches only that stretch of the
+    centreline (:meth:`Track.project_near`), so at a crossing the expert follows the branch the
+    pose is on; without it the nearest segment is taken, weighted by heading (:meth:`Track.project`).
     """
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-    s, _, tangent = track.project(poses[:, :2], heading=poses[:, 2])
+    if s_near is None:
+        s, _, tangent = track.project(poses[:, :2], heading=poses[:, 2])
+    else:
+        s, _, tangent = track.project_near(poses[:, :2], s_near)
     direction = np.where(np.cos(poses[:, 2] - tangent) >= 0, 1.0, -1.0)
     target, _ = track.point_at(s + direction * lookahead)
     delta = target - poses[:, :2]

@@ -10,7 +10,12 @@ Kinds (each a closed centreline; the lane and band widths come from the caller):
 * ``polygon``: a random star-shaped polygon of 5-8 vertices: corners of 20-95 degrees either
   way;
 * ``wavy``: a loop whose radius oscillates 3-7 times round (alternating S-bends, like the
-  paper's mountain track).
+  paper's mountain track);
+* ``crossing``: a loop that crosses itself once (a figure eight of two unequal lobes), the
+  branches meeting at an angle drawn from ``crossing_angle`` (degrees). The camera sees the
+  other branch's markings cut across the lane there; the expert drives straight on. The only
+  kind with a crossing: :func:`procedural_track` checks it with ``crossings=1`` (a user's track
+  file must declare its crossings, see :mod:`.track_checks`).
 
 Corners of ``blocks`` and ``polygon`` are left sharp with probability ``sharp_prob``, else
 rounded to a radius drawn from ``corner_radius`` (shrunk where the edges are too short).
@@ -27,7 +32,8 @@ from spn_torch.lane.world.shapes import random_track
 from spn_torch.lane.world.track import Track
 from spn_torch.lane.world.track_checks import TrackError, check_track
 
-KINDS = ("smooth", "blocks", "polygon", "wavy")
+KINDS = ("smooth", "blocks", "polygon", "wavy", "crossing")
+CROSSING_KINDS = ("crossing",)  # kinds whose centreline crosses itself once
 STEP = 0.02  # metres between centreline points
 MIN_CELL = 0.75  # blocks: narrowest finger / notch (m), wider than the robot's 0.3 m turn radius x 2
 
@@ -126,6 +132,21 @@ def wavy_centerline(rng: np.random.Generator, min_radius: float = 0.35) -> np.nd
     return pts * np.array([1.0, rng.uniform(0.7, 1.0)])
 
 
+def crossing_centerline(rng: np.random.Generator, angle_deg: tuple[float, float] = (60.0, 120.0)) -> np.ndarray:
+    """Points ``(n, 2)`` of a figure eight crossing itself once at the origin.
+
+    ``x = a sin t (1 + e cos t)``, ``y = b sin t cos t``: half length ``a`` 1.5-2.5 m, lobe
+    asymmetry ``e`` within +-0.2 (one lobe longer), and ``b = a tan(theta / 2)`` so that for
+    ``e = 0`` the branches cross at ``theta`` drawn from ``angle_deg``; points ~``STEP`` apart."""
+    a = rng.uniform(1.5, 2.5)
+    theta = math.radians(rng.uniform(angle_deg[0], angle_deg[1]))
+    b = a * math.tan(theta / 2)
+    e = rng.uniform(-0.2, 0.2)
+    t = np.linspace(0, 2 * np.pi, 2000, endpoint=False)
+    pts = np.stack([a * np.sin(t) * (1 + e * np.cos(t)), b * np.sin(t) * np.cos(t)], 1)
+    return densify(pts, STEP)
+
+
 def _rotate(pts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     rot = rng.uniform(0, 2 * np.pi)
     c, s = math.cos(rot), math.sin(rot)
@@ -135,9 +156,11 @@ def _rotate(pts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 def procedural_track(kind: str, rng: np.random.Generator, lane_width: float, band_width: float,
                      marking: str = "edges", sharp_prob: float = 0.5,
-                     corner_radius: tuple[float, float] = (0.3, 0.6), tries: int = 20) -> Track:
+                     corner_radius: tuple[float, float] = (0.3, 0.6), tries: int = 20,
+                     crossing_angle: tuple[float, float] = (60.0, 120.0)) -> Track:
     """A checked random track of ``kind`` (see the module docstring); shapes whose lanes would
-    overlap are redrawn (up to ``tries`` times)."""
+    overlap are redrawn (up to ``tries`` times). ``crossing_angle`` (degrees): range of the
+    ``crossing`` kind's crossing angle."""
     if kind not in KINDS:
         raise ValueError(f"unknown track kind {kind!r}; expected one of {list(KINDS)}")
     marked = lane_width + (2 * band_width if marking == "edges" else 0.0)
@@ -151,11 +174,13 @@ def procedural_track(kind: str, rng: np.random.Generator, lane_width: float, ban
         elif kind == "polygon":
             v = polygon_outline(rng, rng.uniform(2.8, 4.5))
             pts = fillet(v, _corner_radii(len(v), rng, sharp_prob, corner_radius))
+        elif kind == "crossing":
+            pts = crossing_centerline(rng, crossing_angle)
         else:
             pts = wavy_centerline(rng)
         track = Track(_rotate(pts, rng), lane_width, band_width, name=kind, marking=marking)
         try:
-            check_track(track, f"procedural {kind} track")
+            check_track(track, f"procedural {kind} track", crossings=int(kind in CROSSING_KINDS))
         except TrackError:
             continue
         return track

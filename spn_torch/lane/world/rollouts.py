@@ -31,18 +31,23 @@ def rollout_poses(
     lookahead: float = 0.35,
     deadband: float = 0.2,
     frame_period: float = 1 / 30,
-) -> np.ndarray:
+    start_s: np.ndarray | None = None,
+    return_s: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """``n`` poses ``(n, 3)`` drawn uniformly from the states of perturbed expert rollouts.
 
     ``starts`` ``(r, 3)``: start poses of ``r`` rollouts run side by side (vectorized over
     rollouts), each ``length_m`` metres of the robot's forward speed long. A rollout whose robot
     leaves the marked track (offset beyond half lane + band) stops there; its states up to then
-    count."""
+    count. Each robot's arc length is tracked from ``start_s`` ``(r,)`` (default: the heading-
+    weighted nearest point of its start) through the stretch of centreline near the previous
+    one, as the simulator's lane tracker does, so the expert follows the robot's own branch
+    where the track crosses itself. ``return_s=True`` also returns the poses' arc lengths ``(n,)``."""
     from spn_torch.lane.sim.kinematics import RobotConfig  # lazy: the simulator package imports world
 
     starts = np.asarray(starts, dtype=np.float64).reshape(-1, 3)
     if n <= 0 or len(starts) == 0:
-        return np.zeros((0, 3))
+        return (np.zeros((0, 3)), np.zeros(0)) if return_s else np.zeros((0, 3))
     twists = RobotConfig().twists()  # (3, 2): forward speed, yaw rate per action
     steps = max(1, int(math.ceil(length_m / twists[0, 0] / frame_period)))
     reach = track.lane_width / 2 + (track.band_width if track.marking == "edges" else 0.0)
@@ -51,11 +56,16 @@ def rollout_poses(
     alive = np.ones(r, bool)
     hold = np.zeros(r)  # seconds left of the running perturbation
     forced = np.zeros(r, np.int64)
+    if start_s is None:
+        s_cur = track.project(starts[:, :2], heading=starts[:, 2])[0]
+    else:
+        s_cur = np.asarray(start_s, dtype=np.float64).reshape(r)
     states = np.empty((steps, r, 3))
+    arc = np.empty((steps, r))
     valid = np.zeros((steps, r), bool)
     for k in range(steps):  # time steps of a sequential rollout; rollouts run vectorized
-        states[k], valid[k] = pose, alive
-        action = expert_actions(track, pose, lookahead=lookahead, deadband=deadband)
+        states[k], valid[k], arc[k] = pose, alive, s_cur
+        action = expert_actions(track, pose, lookahead=lookahead, deadband=deadband, s_near=s_cur)
         start = (hold <= 0) & (rng.random(r) < perturb_prob)
         forced = np.where(start, rng.integers(0, 3, r), forced)
         hold = np.where(start, rng.uniform(perturb_s[0], perturb_s[1], r), hold)
@@ -68,7 +78,8 @@ def rollout_poses(
         dx = np.where(turning, rad * (np.sin(h2) - np.sin(pose[:, 2])), v * frame_period * np.cos(pose[:, 2]))
         dy = np.where(turning, -rad * (np.cos(h2) - np.cos(pose[:, 2])), v * frame_period * np.sin(pose[:, 2]))
         pose = np.stack([pose[:, 0] + dx, pose[:, 1] + dy, (h2 + math.pi) % (2 * math.pi) - math.pi], 1)
-        _, d, _ = track.project(pose[:, :2], heading=pose[:, 2])
+        s_cur, d, _ = track.project_near(pose[:, :2], s_cur)
         alive &= np.abs(d) <= reach
-    flat = states[valid]
-    return flat[rng.integers(0, len(flat), n)]
+    pick = rng.integers(0, int(valid.sum()), n)
+    flat = states[valid][pick]
+    return (flat, arc[valid][pick]) if return_s else flat

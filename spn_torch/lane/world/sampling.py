@@ -55,7 +55,7 @@ def sample_track(rng: np.random.Generator, world: WorldConfig | None = None) -> 
         lo, hi = w.band_width_m
         band = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
     return procedural_track(kind, rng, lane, band, "centre_line" if centre else "edges", w.sharp_corner_prob,
-                            w.corner_radius_m)
+                            w.corner_radius_m, crossing_angle=w.crossing_angle_deg)
 
 
 def sample_appearance(rng: np.random.Generator, world: WorldConfig | None = None,
@@ -107,9 +107,11 @@ def sample_appearance(rng: np.random.Generator, world: WorldConfig | None = None
     )
 
 
-def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConfig | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """Poses ``(n, 3)`` and a recovery mask ``(n,)`` bool.
+def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConfig | None = None,
+                return_s: bool = False) -> tuple[np.ndarray, ...]:
+    """Poses ``(n, 3)`` and a recovery mask ``(n,)`` bool (``return_s=True``: and the arc length
+    ``(n,)`` each pose was drawn at or tracked to, for labelling on the pose's own branch where
+    the track crosses itself: ``expert_actions(..., s_near=s)``).
 
     Normal poses: uniform arc length, lateral offset uniform within ``lateral_frac`` of the
     half lane, Gaussian heading offset (``heading_std_deg``). Recovery poses (share
@@ -136,9 +138,12 @@ def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConf
         rolled = rng.random(n) < w.rollout_prob
         m = int(rolled.sum())
         if m:
-            starts = poses[~recovery][: max(1, math.ceil(m / ROLLOUT_POSES_PER_RUN))]
-            starts = starts if len(starts) else poses[:1]
-            poses[rolled] = rollout_poses(track, m, rng, starts, w.rollout_length_m, w.rollout_perturb_prob,
-                                          w.rollout_perturb_s, w.expert_lookahead_m)
+            r = max(1, math.ceil(m / ROLLOUT_POSES_PER_RUN))
+            starts, start_s = poses[~recovery][:r], s[~recovery][:r]
+            if not len(starts):
+                starts, start_s = poses[:1], s[:1]
+            poses[rolled], s[rolled] = rollout_poses(track, m, rng, starts, w.rollout_length_m, w.rollout_perturb_prob,
+                                                     w.rollout_perturb_s, w.expert_lookahead_m, start_s=start_s,
+                                                     return_s=True)
             recovery = recovery & ~rolled
-    return poses, recovery
+    return (poses, recovery, s) if return_s else (poses, recovery)

@@ -112,6 +112,32 @@ class Track:
             )
         return out_s.reshape(shape), out_d.reshape(shape), out_t.reshape(shape)
 
+    def project_near(self, xy: np.ndarray, s_near: np.ndarray, window: float = 0.6
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest centreline point among the segments within ``window`` metres of arc length
+        ``s_near``: the branch a robot known to be near ``s_near`` is on, where the track crosses
+        itself (the simulator's :class:`~spn_torch.lane.sim.tracker.LaneTracker` rule, for many
+        points at once). ``xy`` ``(n, 2)``, ``s_near`` ``(n,)``; returns ``(s, d, tangent)``,
+        each ``(n,)``, as :meth:`project`."""
+        q = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        s0 = np.broadcast_to(np.asarray(s_near, np.float64), (len(q),)) % self.length
+        assert q.shape == (len(s0), 2), (q.shape, s0.shape)
+        n = len(self._seg)
+        k = int(min(n // 2, np.ceil(window / self._seg_len.mean())))
+        i0 = np.clip(np.searchsorted(self._cum, s0, side="right") - 1, 0, n - 1)
+        idx = (i0[:, None] + np.arange(-k, k + 1)[None]) % n  # (n_q, 2k+1) candidate segments
+        rel = q[:, None] - self.centerline[idx]
+        seg = self._seg[idx]
+        u = np.clip((rel * seg).sum(-1) / self._seg_len[idx] ** 2, 0.0, 1.0)
+        diff = rel - u[..., None] * seg
+        dist = np.hypot(diff[..., 0], diff[..., 1])
+        j = np.argmin(dist, axis=1)
+        r = np.arange(len(q))
+        jj = idx[r, j]
+        cross = seg[r, j, 0] * diff[r, j, 1] - seg[r, j, 1] * diff[r, j, 0]
+        d = np.where(cross >= 0, 1.0, -1.0) * dist[r, j]
+        return self._cum[jj] + u[r, j] * self._seg_len[jj], d, self._seg_heading[jj]
+
     def _project_chunk(self, q: np.ndarray, hq: np.ndarray | None, w: float):
         rel = q[:, None, :] - self.centerline[None]  # (m, n, 2)
         u = np.einsum("mnk,nk->mn", rel, self._seg) / self._seg_len**2
