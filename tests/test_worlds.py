@@ -17,11 +17,11 @@ from spn_torch.lane.world.config import WorldConfig, WorldConfigError, fields_ma
 from spn_torch.lane.world.constants import LEFT, RIGHT, UP
 from spn_torch.lane.world.dataset import make_dataset
 from spn_torch.lane.world.expert import expert_actions
-from spn_torch.lane.world.procedural import KINDS, procedural_track
+from spn_torch.lane.world.procedural import CROSSING_KINDS, KINDS, procedural_track
 from spn_torch.lane.world.sampling import world_poses
 from spn_torch.lane.world.shapes import square_track
 from spn_torch.lane.world.track import Track
-from spn_torch.lane.world.track_checks import check_track
+from spn_torch.lane.world.track_checks import TrackError, check_track, crossing_points
 
 REPO = Path(__file__).resolve().parents[1]
 FIELDS = {f.name: f.metadata["spec"] for f in dataclasses.fields(WorldConfig)}
@@ -52,6 +52,7 @@ CONTEXT = {
     "rollout_length_m": {"rollout_prob": 1.0},
     "rollout_perturb_prob": {"rollout_prob": 1.0},
     "rollout_perturb_s": {"rollout_prob": 1.0, "rollout_perturb_prob": 0.5},
+    "crossing_angle_deg": {"track_kinds": {"crossing": 1}},
     "expert_lookahead_m": {"rollout_prob": 1.0},  # moves the rollouts; its labels: test_rollout_poses...
 }
 TRACK_FIELDS = [k for k, s in FIELDS.items() if s.per == "track"]
@@ -71,6 +72,8 @@ def _ends(name: str) -> tuple:
         hi = 0.25
     if name == "floor_hue_deg":
         hi = 180.0  # 360 is 0 again
+    if name == "crossing_angle_deg":
+        lo, hi = 60.0, 120.0  # narrower crossings bring the branches' lanes together for longer
     return lo, hi
 
 
@@ -168,8 +171,42 @@ def test_procedural_tracks_are_drivable_shapes(kind):
     rng = np.random.default_rng(7)
     for _ in range(2):
         track = procedural_track(kind, rng, float(rng.uniform(0.26, 0.45)), float(rng.uniform(0.025, 0.2)))
-        check_track(track, kind)  # no crossing, no overlapping lanes, lane wider than the robot
+        # no crossing (one for a crossing kind), no overlapping lanes, lane wider than the robot
+        check_track(track, kind, crossings=int(kind in CROSSING_KINDS))
         assert track.name == kind and track.length > 4.0
+
+
+def test_crossing_tracks_cross_once_at_the_drawn_angle_and_user_files_must_declare_it():
+    for lo, hi in ((60.0, 62.0), (118.0, 120.0)):
+        track = procedural_track("crossing", np.random.default_rng(5), 0.35, 0.1, crossing_angle=(lo, hi))
+        (x, y), = crossing_points(track)
+        s, _, _ = track.project(np.array([[x, y]]))
+        # the branches' driving directions at the crossing: one near s, the other half a loop on
+        b1, b2 = track.project_near(np.array([[x, y]] * 2), np.array([s[0], s[0] + track.length / 2]))[2]
+        angle = math.degrees(abs((b1 - b2 + np.pi) % (2 * np.pi) - np.pi))
+        assert abs(angle - (lo + hi) / 2) <= 15, (lo, hi, angle)  # the lobe asymmetry tilts them a little
+    with pytest.raises(TrackError, match="crosses itself 1 time"):
+        Track.from_dict(track.to_dict() | {"crossings": 0}, source="eight.json")
+
+
+def test_expert_follows_the_poses_own_branch_at_a_crossing():
+    """At the crossing, a pose turned 50 degrees towards the other branch is nearer that branch's
+    heading; the expert told where the pose was drawn (``s_near``) still drives its own branch on."""
+    track = procedural_track("crossing", np.random.default_rng(5), 0.35, 0.1, crossing_angle=(90.0, 90.0))
+    (x, y), = crossing_points(track)
+    s_a = float(track.project(np.array([[x, y]]))[0][0])
+    _, tangent_a = track.point_at(np.array([s_a]))
+    pose = np.array([[x, y, tangent_a[0] + math.radians(50)], [x, y, tangent_a[0] - math.radians(50)]])
+    s_b = track.project(pose[:, :2], heading=pose[:, 2])[0]
+    assert np.all(np.abs((s_b - s_a + track.length / 2) % track.length - track.length / 2) > 1.0)  # jumps branch
+    labels = expert_actions(track, pose, lookahead=0.35, s_near=np.array([s_a, s_a]))
+    assert labels.tolist() == [RIGHT, LEFT]  # turned left of its branch: back right, and vice versa
+    # rollouts through crossings keep their own branch: every state is within reach of its tracked arc length
+    world = WorldConfig.from_mapping({"rollout_prob": 1.0, "rollout_length_m": 6.0})
+    poses, _, s = world_poses(track, 2000, np.random.default_rng(2), world, return_s=True)
+    xy, _ = track.point_at(s)
+    assert np.hypot(*(poses[:, :2] - xy).T).max() <= track.lane_width / 2 + track.band_width + 0.02
+    assert (np.hypot(*(poses[:, :2] - (x, y)).T) < 0.1).sum() > 10  # and they do pass the crossing
 
 
 def test_blocks_tracks_have_sharp_corners_both_ways():

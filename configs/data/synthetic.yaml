@@ -16,13 +16,14 @@ tracks: 8           # procedural tracks per split
 seed: ${seed}
 world:
   # tracks (drawn per track)
-  track_kinds: {smooth: 1, blocks: 2, polygon: 1, wavy: 1}
+  track_kinds: {smooth: 1, blocks: 2, polygon: 1, wavy: 1, crossing: 0}
   lane_width_m: [0.25, 0.42]
   band_width_m: [0.08, 0.16]      # log-uniform
   centre_line_prob: 0
   centre_line_m: [0.02, 0.06]
   sharp_corner_prob: 0.5
   corner_radius_m: [0.3, 0.6]
+  crossing_angle_deg: [60, 120]   # crossing tracks: angle between the two driving directions
   # markings (per frame)
   tape_prob: 0
   paper_value: [170, 250]
@@ -65,6 +66,8 @@ world:
   recovery_prob: 0.2
   recovery_offset_frac: [0.5, 1]
   recovery_heading_deg: 45
+  crossing_focus: 0         # crossing tracks: share of normal poses near a crossing
+  crossing_focus_m: 1.0
   # rollout poses: states of perturbed expert rollouts at the decision rate (corners, overshoots)
   rollout_prob: 0.5
   rollout_length_m: 2.0

@@ -79,7 +79,8 @@ class WorldConfig:
     corner_radius_m: tuple[float, float] = _range(
         (0.3, 0.6), (0.05, 3.0), "track", "radius of the rounded corners (m; shrunk where edges are short)")
     crossing_angle_deg: tuple[float, float] = _range(
-        (60.0, 120.0), (30.0, 150.0), "track", "angle at which a crossing track's branches cross (degrees)")
+        (60.0, 120.0), (30.0, 150.0), "track", "angle between the two driving directions where a crossing track crosses itself (degrees; "
+        "90: right angles, as the paper's figure eight)")
     # ----- markings -----------------------------------------------------------------
     tape_prob: float = _number(
         0.0, (0.0, 1.0), "frame", "share of frames whose markings are coloured tape instead of white paper")
@@ -159,6 +160,11 @@ class WorldConfig:
         (0.5, 1.0), (0.0, 1.0), "frame", "recovery poses: lateral offset as a fraction of half lane + band")
     recovery_heading_deg: float = _number(
         45.0, (0.0, 90.0), "frame", "recovery poses: heading offset drawn uniformly up to this (degrees)")
+    crossing_focus: float = _number(
+        0.0, (0.0, 1.0), "frame", "on tracks that cross themselves: share of the normal poses (and so of the "
+        "rollout starts) drawn within crossing_focus_m of a crossing, on either branch")
+    crossing_focus_m: float = _number(
+        1.0, (0.1, 3.0), "frame", "how far along the lane before or after a crossing those poses lie (m)")
     rollout_prob: float = _number(
         0.5, (0.0, 1.0), "frame", "share of poses taken from perturbed expert rollouts at the decision rate "
         "(through corners, overshoots and recoveries; spn_torch/lane/world/rollouts.py)")

@@ -25,14 +25,14 @@ def expert_actions(
 
     ``s_near`` ``(n,)``: arc lengths the poses are known to be near (where they were drawn, or
     where a tracked robot was): the projection then searches only that stretch of the
-    centreline (:meth:`Track.project_near`), so at a crossing the expert follows the branch the
+    centreline (:meth:`Track.project_near`, heading-weighted too), so at a crossing the expert follows the branch the
     pose is on; without it the nearest segment is taken, weighted by heading (:meth:`Track.project`).
     """
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     if s_near is None:
         s, _, tangent = track.project(poses[:, :2], heading=poses[:, 2])
     else:
-        s, _, tangent = track.project_near(poses[:, :2], s_near)
+        s, _, tangent = track.project_near(poses[:, :2], s_near, heading=poses[:, 2])
     direction = np.where(np.cos(poses[:, 2] - tangent) >= 0, 1.0, -1.0)
     target, _ = track.point_at(s + direction * lookahead)
     delta = target - poses[:, :2]

@@ -133,16 +133,19 @@ def wavy_centerline(rng: np.random.Generator, min_radius: float = 0.35) -> np.nd
 
 
 def crossing_centerline(rng: np.random.Generator, angle_deg: tuple[float, float] = (60.0, 120.0)) -> np.ndarray:
-    """Points ``(n, 2)`` of a figure eight crossing itself once at the origin.
+    """Points ``(n, 2)`` ~``STEP`` apart of a figure eight crossing itself once at the origin,
+    starting an eighth of the loop after the crossing (in a lobe, as the paper's track 1).
 
     ``x = a sin t (1 + e cos t)``, ``y = b sin t cos t``: half length ``a`` 1.5-2.5 m, lobe
-    asymmetry ``e`` within +-0.2 (one lobe longer), and ``b = a tan(theta / 2)`` so that for
-    ``e = 0`` the branches cross at ``theta`` drawn from ``angle_deg``; points ~``STEP`` apart."""
+    asymmetry ``e`` within +-0.2 (one lobe longer), ``b = a tan((180 - phi) / 2)`` so that for
+    ``e = 0`` the two driving directions through the crossing are ``phi`` degrees apart (90:
+    right angles, the paper's figure eight; below 90 tall lobes, above 90 flat ones), ``phi``
+    drawn from ``angle_deg``."""
     a = rng.uniform(1.5, 2.5)
-    theta = math.radians(rng.uniform(angle_deg[0], angle_deg[1]))
-    b = a * math.tan(theta / 2)
+    phi = math.radians(rng.uniform(angle_deg[0], angle_deg[1]))
+    b = a * math.tan((math.pi - phi) / 2)
     e = rng.uniform(-0.2, 0.2)
-    t = np.linspace(0, 2 * np.pi, 2000, endpoint=False)
+    t = np.linspace(0, 2 * np.pi, 2000, endpoint=False) + np.pi / 4
     pts = np.stack([a * np.sin(t) * (1 + e * np.cos(t)), b * np.sin(t) * np.cos(t)], 1)
     return densify(pts, STEP)
 

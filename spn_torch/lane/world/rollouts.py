@@ -78,7 +78,7 @@ def rollout_poses(
         dx = np.where(turning, rad * (np.sin(h2) - np.sin(pose[:, 2])), v * frame_period * np.cos(pose[:, 2]))
         dy = np.where(turning, -rad * (np.cos(h2) - np.cos(pose[:, 2])), v * frame_period * np.sin(pose[:, 2]))
         pose = np.stack([pose[:, 0] + dx, pose[:, 1] + dy, (h2 + math.pi) % (2 * math.pi) - math.pi], 1)
-        s_cur, d, _ = track.project_near(pose[:, :2], s_cur)
+        s_cur, d, _ = track.project_near(pose[:, :2], s_cur, heading=pose[:, 2])
         alive &= np.abs(d) <= reach
     pick = rng.integers(0, int(valid.sum()), n)
     flat = states[valid][pick]

@@ -13,6 +13,7 @@ from spn_torch.lane.world.config import WorldConfig
 from spn_torch.lane.world.procedural import procedural_track
 from spn_torch.lane.world.rollouts import rollout_poses
 from spn_torch.lane.world.track import Track
+from spn_torch.lane.world.track_checks import segment_crossings
 
 DEFAULT_WORLD = WorldConfig()
 ROLLOUT_POSES_PER_RUN = 30  # rollout poses drawn per rollout (more rollouts: more varied starts)
@@ -107,6 +108,15 @@ def sample_appearance(rng: np.random.Generator, world: WorldConfig | None = None
     )
 
 
+def crossing_arc_lengths(track: Track) -> np.ndarray:
+    """Arc lengths ``(2 k,)`` of the ``k`` places where the centreline crosses itself, on both
+    branches (empty for a track without crossings)."""
+    pairs = segment_crossings(track.centerline)
+    seg = np.diff(np.r_[track.centerline, track.centerline[:1]], axis=0)
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+    return cum[pairs.reshape(-1)]
+
+
 def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConfig | None = None,
                 return_s: bool = False) -> tuple[np.ndarray, ...]:
     """Poses ``(n, 3)`` and a recovery mask ``(n,)`` bool (``return_s=True``: and the arc length
@@ -120,10 +130,18 @@ def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConf
     track the other way round with probability ``reverse_prob``. Rollout poses (share
     ``rollout_prob``) replace either kind: states of perturbed expert rollouts
     (:func:`~.rollouts.rollout_poses`) started from the first normal poses, one rollout per
-    :data:`ROLLOUT_POSES_PER_RUN` rollout poses.
+    :data:`ROLLOUT_POSES_PER_RUN` rollout poses. On a track that crosses itself a share
+    ``crossing_focus`` of the arc lengths is drawn within ``crossing_focus_m`` of a crossing
+    (either branch), where the camera sees the other branch's markings cut across the lane.
     """
     w = world or DEFAULT_WORLD
     s = rng.uniform(0, track.length, n)
+    if w.crossing_focus > 0:  # drawn only on crossing tracks, so the draws elsewhere stay as they were
+        cross_s = crossing_arc_lengths(track)
+        if len(cross_s):
+            near = rng.random(n) < w.crossing_focus
+            at = cross_s[rng.integers(0, len(cross_s), n)] + rng.uniform(-1, 1, n) * w.crossing_focus_m
+            s = np.where(near, at % track.length, s)
     recovery = rng.random(n) < w.recovery_prob
     normal_d = rng.uniform(-1, 1, n) * w.lateral_frac * track.lane_width / 2
     normal_h = rng.normal(0, math.radians(w.heading_std_deg), n)

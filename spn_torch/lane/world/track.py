@@ -112,13 +112,14 @@ class Track:
             )
         return out_s.reshape(shape), out_d.reshape(shape), out_t.reshape(shape)
 
-    def project_near(self, xy: np.ndarray, s_near: np.ndarray, window: float = 0.6
+    def project_near(self, xy: np.ndarray, s_near: np.ndarray, window: float = 0.6,
+                     heading: np.ndarray | None = None, heading_weight: float = 0.3
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Nearest centreline point among the segments within ``window`` metres of arc length
-        ``s_near``: the branch a robot known to be near ``s_near`` is on, where the track crosses
+        """:meth:`project` among the segments within ``window`` metres of arc length ``s_near``
+        only: the branch a robot known to be near ``s_near`` is on, where the track crosses
         itself (the simulator's :class:`~spn_torch.lane.sim.tracker.LaneTracker` rule, for many
-        points at once). ``xy`` ``(n, 2)``, ``s_near`` ``(n,)``; returns ``(s, d, tangent)``,
-        each ``(n,)``, as :meth:`project`."""
+        points at once). ``xy`` ``(n, 2)``, ``s_near`` and ``heading`` ``(n,)`` (``heading``
+        weighted as in :meth:`project`); returns ``(s, d, tangent)``, each ``(n,)``."""
         q = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         s0 = np.broadcast_to(np.asarray(s_near, np.float64), (len(q),)) % self.length
         assert q.shape == (len(s0), 2), (q.shape, s0.shape)
@@ -131,7 +132,11 @@ class Track:
         u = np.clip((rel * seg).sum(-1) / self._seg_len[idx] ** 2, 0.0, 1.0)
         diff = rel - u[..., None] * seg
         dist = np.hypot(diff[..., 0], diff[..., 1])
-        j = np.argmin(dist, axis=1)
+        cost = dist
+        if heading is not None:
+            hq = np.broadcast_to(np.asarray(heading, np.float64), (len(q),))
+            cost = dist + heading_weight * (1.0 - np.abs(np.cos(hq[:, None] - self._seg_heading[idx])))
+        j = np.argmin(cost, axis=1)
         r = np.arange(len(q))
         jj = idx[r, j]
         cross = seg[r, j, 0] * diff[r, j, 1] - seg[r, j, 1] * diff[r, j, 0]
