@@ -53,9 +53,12 @@ CONTEXT = {
     "rollout_perturb_prob": {"rollout_prob": 1.0},
     "rollout_perturb_s": {"rollout_prob": 1.0, "rollout_perturb_prob": 0.5},
     "crossing_angle_deg": {"track_kinds": {"crossing": 1}},
+    "crossing_focus": {"track_kinds": {"crossing": 1}},
+    "crossing_focus_m": {"track_kinds": {"crossing": 1}, "crossing_focus": 1.0},
     "expert_lookahead_m": {"rollout_prob": 1.0},  # moves the rollouts; its labels: test_rollout_poses...
 }
 TRACK_FIELDS = [k for k, s in FIELDS.items() if s.per == "track"]
+DRAWN_TRACK_FIELDS = TRACK_FIELDS + ["crossing_focus", "crossing_focus_m"]  # act on procedural crossing tracks only
 
 
 def _ends(name: str) -> tuple:
@@ -105,7 +108,7 @@ def test_docs_list_every_world_parameter():
 def test_each_world_parameter_changes_the_frames(name, small_track):
     base = dict(CONTEXT.get(name, {}))
     a, b = _ends(name)
-    track = None if name in TRACK_FIELDS else small_track
+    track = None if name in DRAWN_TRACK_FIELDS else small_track
     fa = _frames({**base, name: a}, track)
     fb = _frames({**base, name: b}, track)
     assert not np.array_equal(fa, fb), f"{name}: {a} and {b} render the same frames"

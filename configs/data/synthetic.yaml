@@ -16,7 +16,7 @@ tracks: 8           # procedural tracks per split
 seed: ${seed}
 world:
   # tracks (drawn per track)
-  track_kinds: {smooth: 1, blocks: 2, polygon: 1, wavy: 1, crossing: 2}
+  track_kinds: {smooth: 1, blocks: 2, polygon: 1, wavy: 1, crossing: 0}   # crossing: 2 with crossing_focus 0.5 fixes the crossing, costs square/mountain (docs/benchmarks.md, Crossings)
   lane_width_m: [0.25, 0.42]
   band_width_m: [0.08, 0.16]      # log-uniform
   centre_line_prob: 0
@@ -66,7 +66,7 @@ world:
   recovery_prob: 0.2
   recovery_offset_frac: [0.5, 1]
   recovery_heading_deg: 45
-  crossing_focus: 0.5       # crossing tracks: share of normal poses near a crossing
+  crossing_focus: 0         # crossing tracks: share of normal poses near a crossing
   crossing_focus_m: 1.0
   # rollout poses: states of perturbed expert rollouts at the decision rate (corners, overshoots)
   rollout_prob: 0.5

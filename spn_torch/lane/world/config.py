@@ -62,7 +62,7 @@ class WorldConfig:
 
     # ----- tracks -------------------------------------------------------------------
     track_kinds: tuple[tuple[str, float], ...] = _weights(
-        (("smooth", 1.0), ("blocks", 2.0), ("polygon", 1.0), ("wavy", 1.0), ("crossing", 2.0)), "track",
+        (("smooth", 1.0), ("blocks", 2.0), ("polygon", 1.0), ("wavy", 1.0), ("crossing", 0.0)), "track",
         "shapes of the procedural tracks: smooth loops, blocks (90-degree corners both ways, hairpins, "
         "notches, steps), polygons (sharp corners of 20-95 degrees), wavy (S-bends), crossing (a figure eight: "
         "the lane crosses itself once)")
@@ -161,7 +161,7 @@ class WorldConfig:
     recovery_heading_deg: float = _number(
         45.0, (0.0, 90.0), "frame", "recovery poses: heading offset drawn uniformly up to this (degrees)")
     crossing_focus: float = _number(
-        0.5, (0.0, 1.0), "frame", "on tracks that cross themselves: share of the normal poses (and so of the "
+        0.0, (0.0, 1.0), "frame", "on tracks that cross themselves: share of the normal poses (and so of the "
         "rollout starts) drawn within crossing_focus_m of a crossing, on either branch")
     crossing_focus_m: float = _number(
         1.0, (0.1, 3.0), "frame", "how far along the lane before or after a crossing those poses lie (m)")
