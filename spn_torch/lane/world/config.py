@@ -62,9 +62,10 @@ class WorldConfig:
 
     # ----- tracks -------------------------------------------------------------------
     track_kinds: tuple[tuple[str, float], ...] = _weights(
-        (("smooth", 1.0), ("blocks", 2.0), ("polygon", 1.0), ("wavy", 1.0)), "track",
+        (("smooth", 1.0), ("blocks", 2.0), ("polygon", 1.0), ("wavy", 1.0), ("crossing", 0.0)), "track",
         "shapes of the procedural tracks: smooth loops, blocks (90-degree corners both ways, hairpins, "
-        "notches, steps), polygons (sharp corners of 20-95 degrees), wavy (S-bends)")
+        "notches, steps), polygons (sharp corners of 20-95 degrees), wavy (S-bends), crossing (a figure eight: "
+        "the lane crosses itself once)")
     lane_width_m: tuple[float, float] = _range(
         (0.25, 0.42), (ROBOT_WIDTH, 1.5), "track", "free lane between the markings (m); at least the robot's width")
     band_width_m: tuple[float, float] = _range(
@@ -77,6 +78,9 @@ class WorldConfig:
         0.5, (0.0, 1.0), "track", "share of blocks / polygon corners left sharp (the rest rounded)")
     corner_radius_m: tuple[float, float] = _range(
         (0.3, 0.6), (0.05, 3.0), "track", "radius of the rounded corners (m; shrunk where edges are short)")
+    crossing_angle_deg: tuple[float, float] = _range(
+        (60.0, 120.0), (30.0, 150.0), "track", "angle between the two driving directions where a crossing track crosses itself (degrees; "
+        "90: right angles, as the paper's figure eight)")
     # ----- markings -----------------------------------------------------------------
     tape_prob: float = _number(
         0.0, (0.0, 1.0), "frame", "share of frames whose markings are coloured tape instead of white paper")
@@ -156,6 +160,11 @@ class WorldConfig:
         (0.5, 1.0), (0.0, 1.0), "frame", "recovery poses: lateral offset as a fraction of half lane + band")
     recovery_heading_deg: float = _number(
         45.0, (0.0, 90.0), "frame", "recovery poses: heading offset drawn uniformly up to this (degrees)")
+    crossing_focus: float = _number(
+        0.0, (0.0, 1.0), "frame", "on tracks that cross themselves: share of the normal poses (and so of the "
+        "rollout starts) drawn within crossing_focus_m of a crossing, on either branch")
+    crossing_focus_m: float = _number(
+        1.0, (0.1, 3.0), "frame", "how far along the lane before or after a crossing those poses lie (m)")
     rollout_prob: float = _number(
         0.5, (0.0, 1.0), "frame", "share of poses taken from perturbed expert rollouts at the decision rate "
         "(through corners, overshoots and recoveries; spn_torch/lane/world/rollouts.py)")
