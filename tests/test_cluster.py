@@ -22,7 +22,7 @@ from spn_torch.lane.reports import collect_runs, write_sweep_tables
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["structure=learnspn", "weights=s", "data.n_train=60", "data.n_test=20", "data.tracks=3", "augment=none",
-        "latency_repeats=2", "tensorboard=false"]
+        "latency_repeats=2", "tensorboard=false", "closed_loop.enabled=false"]  # the closed loop: test_pipeline.py
 HAVE_SUBMITIT = importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is not None
 
 

@@ -20,7 +20,6 @@ from typing import Any, Callable, Dict, Mapping
 
 import numpy as np
 import torch
-from scipy.stats import rankdata
 
 from spn_torch.lane.render import Appearance, Renderer, make_dataset, random_track
 
@@ -67,6 +66,8 @@ def roc_auc(in_scores: np.ndarray, out_scores: np.ndarray) -> float:
         raise ValueError(f"roc_auc needs scores on both sides, got {len(a)} in and {len(b)} out")
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
         raise ValueError("roc_auc: scores must be finite")
+    from scipy.stats import rankdata  # here, not at import: scipy.stats costs train.py a second at start-up
+
     ranks = rankdata(np.concatenate([a, b]))
     u = ranks[: len(a)].sum() - len(a) * (len(a) + 1) / 2
     return float(u / (len(a) * len(b)))
