@@ -15,11 +15,12 @@ Deterministic for the seed. The validation and test frames are never augmented.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from typing import Any, Mapping, Optional, Tuple
 
 import numpy as np
+
+from spn_torch.field_checks import is_finite_number, is_int
 
 LEFT, RIGHT = 1, 2
 
@@ -36,13 +37,13 @@ class AugmentConfig:
     contrast: float = 0.0
 
     def __post_init__(self) -> None:
-        _need(_int(self.copies) and self.copies >= 0, "copies", self.copies, "an integer >= 0")
+        _need(is_int(self.copies) and self.copies >= 0, "copies", self.copies, "an integer >= 0")
         _need(isinstance(self.mirror, bool), "mirror", self.mirror, "a bool")
-        _need(_int(self.shift) and 0 <= self.shift <= 20, "shift", self.shift, "an integer in 0..20")
-        _need(self.shift_y is None or (_int(self.shift_y) and 0 <= self.shift_y <= 20), "shift_y", self.shift_y,
+        _need(is_int(self.shift) and 0 <= self.shift <= 20, "shift", self.shift, "an integer in 0..20")
+        _need(self.shift_y is None or (is_int(self.shift_y) and 0 <= self.shift_y <= 20), "shift_y", self.shift_y,
               "null or an integer in 0..20")
-        _need(_num(self.brightness) and 0 <= self.brightness <= 1, "brightness", self.brightness, "a number in [0, 1]")
-        _need(_num(self.contrast) and 0 <= self.contrast < 1, "contrast", self.contrast, "a number in [0, 1)")
+        _need(is_finite_number(self.brightness) and 0 <= self.brightness <= 1, "brightness", self.brightness, "a number in [0, 1]")
+        _need(is_finite_number(self.contrast) and 0 <= self.contrast < 1, "contrast", self.contrast, "a number in [0, 1)")
 
     @property
     def enabled(self) -> bool:
@@ -119,14 +120,6 @@ def augment_frames(frames: np.ndarray, labels: np.ndarray, config: AugmentConfig
         xs.append(x)
         ys.append(y)
     return np.concatenate(xs), np.concatenate(ys)
-
-
-def _int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _need(ok: bool, field: str, value: Any, want: str) -> None:

@@ -7,9 +7,10 @@ configs ("gen_soft", "disc_hard", "proportional", ...) to these letters.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, replace
 from typing import Any
+
+from spn_torch.field_checks import is_finite_number, is_int
 
 METHODS: dict[str, str] = {
     "g": "generative soft gradient descent",
@@ -129,27 +130,27 @@ class WeightLearningConfig:
         _check(opt in OPTIMIZERS, "optimizer", self.optimizer, f"one of {OPTIMIZERS}")
         _check(opt == "sgd" or self.method in SOFT_METHODS + HARD_METHODS, "optimizer", self.optimizer,
                f"'sgd' for method {self.method!r} (adam is for the gradient methods 'g', 'd', 'hg', 'hd')")
-        _check(_finite(self.lr) and self.lr > 0, "lr", self.lr, "a finite number > 0")
-        _check(_int(self.epochs) and self.epochs >= 0, "epochs", self.epochs, "an integer >= 0")
-        _check(_int(self.batch_size) and self.batch_size >= 1, "batch_size", self.batch_size, "an integer >= 1")
-        _check(_finite(self.l2) and self.l2 >= 0, "l2", self.l2, "a finite number >= 0")
-        _check(_finite(self.smoothing) and self.smoothing >= 0, "smoothing", self.smoothing, "a finite number >= 0")
-        _check(_finite(self.em_step) and 0 < self.em_step <= 1, "em_step", self.em_step, "in (0, 1]")
-        _check(_finite(self.min_weight) and 0 < self.min_weight < 1, "min_weight", self.min_weight, "in (0, 1)")
-        _check(_finite(self.tol) and self.tol >= 0, "tol", self.tol, "a finite number >= 0")
-        _check(_int(self.patience) and self.patience >= 0, "patience", self.patience, "an integer >= 0")
-        _check(_finite(self.validation_fraction) and 0 <= self.validation_fraction < 1,
+        _check(is_finite_number(self.lr) and self.lr > 0, "lr", self.lr, "a finite number > 0")
+        _check(is_int(self.epochs) and self.epochs >= 0, "epochs", self.epochs, "an integer >= 0")
+        _check(is_int(self.batch_size) and self.batch_size >= 1, "batch_size", self.batch_size, "an integer >= 1")
+        _check(is_finite_number(self.l2) and self.l2 >= 0, "l2", self.l2, "a finite number >= 0")
+        _check(is_finite_number(self.smoothing) and self.smoothing >= 0, "smoothing", self.smoothing, "a finite number >= 0")
+        _check(is_finite_number(self.em_step) and 0 < self.em_step <= 1, "em_step", self.em_step, "in (0, 1]")
+        _check(is_finite_number(self.min_weight) and 0 < self.min_weight < 1, "min_weight", self.min_weight, "in (0, 1)")
+        _check(is_finite_number(self.tol) and self.tol >= 0, "tol", self.tol, "a finite number >= 0")
+        _check(is_int(self.patience) and self.patience >= 0, "patience", self.patience, "an integer >= 0")
+        _check(is_finite_number(self.validation_fraction) and 0 <= self.validation_fraction < 1,
                "validation_fraction", self.validation_fraction, "in [0, 1)")
         _check(isinstance(self.renormalize, bool), "renormalize", self.renormalize, "a bool")
         _check(isinstance(self.learn_leaves, bool), "learn_leaves", self.learn_leaves, "a bool")
         _check(isinstance(self.reduce, bool), "reduce", self.reduce, "a bool")
-        _check(_int(self.seed), "seed", self.seed, "an integer")
-        _check(_finite(self.hybrid) and self.hybrid >= 0, "hybrid", self.hybrid, "a finite number >= 0")
-        _check(_int(self.monitor_rows) and self.monitor_rows >= 0, "monitor_rows", self.monitor_rows, "an integer >= 0")
-        _check(_finite(self.max_seconds) and self.max_seconds >= 0, "max_seconds", self.max_seconds,
+        _check(is_int(self.seed), "seed", self.seed, "an integer")
+        _check(is_finite_number(self.hybrid) and self.hybrid >= 0, "hybrid", self.hybrid, "a finite number >= 0")
+        _check(is_int(self.monitor_rows) and self.monitor_rows >= 0, "monitor_rows", self.monitor_rows, "an integer >= 0")
+        _check(is_finite_number(self.max_seconds) and self.max_seconds >= 0, "max_seconds", self.max_seconds,
                "a finite number of seconds >= 0 (0: no budget)")
-        _check(_int(self.epoch_rows) and self.epoch_rows >= 0, "epoch_rows", self.epoch_rows, "an integer >= 0 (0: all rows)")
-        _check(_int(self.val_rows) and self.val_rows >= 0, "val_rows", self.val_rows, "an integer >= 0 (0: all rows)")
+        _check(is_int(self.epoch_rows) and self.epoch_rows >= 0, "epoch_rows", self.epoch_rows, "an integer >= 0 (0: all rows)")
+        _check(is_int(self.val_rows) and self.val_rows >= 0, "val_rows", self.val_rows, "an integer >= 0 (0: all rows)")
 
     @property
     def discriminative(self) -> bool:
@@ -174,14 +175,6 @@ class WeightLearningConfig:
     def with_(self, **changes: Any) -> "WeightLearningConfig":
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)
-
-
-def _finite(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
 
 
 def _check(ok: bool, field: str, value: Any, want: str) -> None:

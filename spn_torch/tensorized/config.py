@@ -10,6 +10,8 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any, List, Sequence, Tuple
 
+from spn_torch.field_checks import is_finite_number, is_int
+
 PAIRINGS = ("aligned", "shuffled")
 LEAF_INITS = ("data", "uniform")
 
@@ -67,32 +69,32 @@ class ConvSPNConfig:
     smoothing: float = 1.0
 
     def __post_init__(self) -> None:
-        _need(_int(self.components) and self.components >= 1, "components", self.components, "an integer >= 1")
+        _need(is_int(self.components) and self.components >= 1, "components", self.components, "an integer >= 1")
         patches = self.patches
         _need(isinstance(patches, (list, tuple)) and len(patches) >= 1, "patches", patches,
               "a non-empty list of [patch_h, patch_w] pairs")
         fixed: List[Tuple[int, int]] = []
         for i, p in enumerate(patches):
-            ok = isinstance(p, (list, tuple)) and len(p) == 2 and all(_int(v) and v >= 1 for v in p)
+            ok = isinstance(p, (list, tuple)) and len(p) == 2 and all(is_int(v) and v >= 1 for v in p)
             _need(ok, f"patches[{i}]", p, "a pair [patch_h, patch_w] of integers >= 1")
             fixed.append((int(p[0]), int(p[1])))
         object.__setattr__(self, "patches", tuple(fixed))
         n = len(fixed) - 1
         channels = self.channels
-        if _int(channels):
+        if is_int(channels):
             channels = (int(channels),) * n
         _need(isinstance(channels, (list, tuple)) and len(channels) == n, "channels", self.channels,
               f"an integer or a list of {n} integers (one per merge stage below the class stage)")
         for i, c in enumerate(channels):
-            _need(_int(c) and c >= 1, f"channels[{i}]", c, "an integer >= 1")
+            _need(is_int(c) and c >= 1, f"channels[{i}]", c, "an integer >= 1")
         object.__setattr__(self, "channels", tuple(int(c) for c in channels))
-        _need(_int(self.shared_stages) and 0 <= self.shared_stages <= len(fixed), "shared_stages",
+        _need(is_int(self.shared_stages) and 0 <= self.shared_stages <= len(fixed), "shared_stages",
               self.shared_stages, f"an integer in 0..{len(fixed)}")
         _need(isinstance(self.padding, bool), "padding", self.padding, "a bool")
         _need(self.pairing in PAIRINGS, "pairing", self.pairing, f"one of {PAIRINGS}")
         _need(self.leaf_init in LEAF_INITS, "leaf_init", self.leaf_init, f"one of {LEAF_INITS}")
-        _need(_num(self.init_noise) and self.init_noise >= 0, "init_noise", self.init_noise, "a number >= 0")
-        _need(_num(self.smoothing) and self.smoothing > 0, "smoothing", self.smoothing, "a number > 0")
+        _need(is_finite_number(self.init_noise) and self.init_noise >= 0, "init_noise", self.init_noise, "a number >= 0")
+        _need(is_finite_number(self.smoothing) and self.smoothing > 0, "smoothing", self.smoothing, "a number > 0")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -108,8 +110,8 @@ def plan_stages(config: ConvSPNConfig, height: int, width: int, num_classes: int
         ConvSPNConfigError: a patch larger than the region grid left at its depth (the image
             cannot take that depth), or a patch that does not tile its grid without ``padding``.
     """
-    _need(_int(height) and _int(width) and height >= 1 and width >= 1, "image", (height, width), "a positive size")
-    _need(_int(num_classes) and num_classes >= 2, "num_classes", num_classes, "an integer >= 2")
+    _need(is_int(height) and is_int(width) and height >= 1 and width >= 1, "image", (height, width), "a positive size")
+    _need(is_int(num_classes) and num_classes >= 2, "num_classes", num_classes, "an integer >= 2")
     h, w = int(height), int(width)
     plans: List[StagePlan] = []
     in_ch = config.components
@@ -127,14 +129,6 @@ def plan_stages(config: ConvSPNConfig, height: int, width: int, num_classes: int
         plans.append(StagePlan(h, w, ph, pw, oh, ow, in_ch, outs[i], i < config.shared_stages))
         h, w, in_ch = oh, ow, outs[i]
     return plans
-
-
-def _int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _need(ok: bool, field: str, value: Any, want: str) -> None:
