@@ -27,6 +27,7 @@ import numpy as np
 
 MAX_CONFIGS = 256  # stage 0 is tabulated up to this many patch configurations (table: 15 MB at 920 regions, K = 8)
 _CHUNK = 64  # configurations evaluated at once while tabulating
+CHUNK = 32  # frames evaluated at once by FusedPass (a batch of 256: its temporaries stay in cache)
 
 
 def _child_index(h: int, w: int, ph: int, pw: int, perm: np.ndarray, k: int) -> np.ndarray:
@@ -72,18 +73,27 @@ class FusedPass:
         region = np.where(pad, 0, child[..., 0].reshape(-1) // k0)  # (slots,)
         blocks = np.take_along_axis(table[region], (child.reshape(-1, k0) % k0)[:, None, :], axis=2)
         blocks[pad] = 0.0
-        self.table = blocks.reshape(-1, k0)  # (slots * configs, K_0)
+        # channel-major (K_0, slots * configs): a frame batch reads (K_0, batch, slots) in one take
+        self.table = np.ascontiguousarray(blocks.reshape(-1, k0).T)
         # pixel of each patch offset of each slot's region (row-major); border pixels a patch lacks: pixel 0
         pix = _child_index(height, width, first.ph, first.pw, np.zeros((first.ph, first.pw, 1), np.int64), 1)[..., 0]
-        self.pixels = np.where(pix == self.num_pixels, 0, pix)[region]  # (slots, P)
-        self.offsets = np.arange(len(region), dtype=np.int64) * self.configs  # (slots,)
+        # slots child-major ``(P_1, regions_1)``: a product is the sum of P_1 contiguous slabs
+        order = np.arange(len(region)).reshape(self.children).T.reshape(-1)
+        self.pixels = np.where(pix == self.num_pixels, 0, pix)[region][order]  # (slots, P), child-major
+        self.offsets = (np.arange(len(region), dtype=np.int64) * self.configs)[order]  # (slots,)
         self.stages = stages[1:]
-        self.index: List[np.ndarray] = []  # the products of stage 2, 3, ...
+        # the products of stage 2, 3, ...: an index (P, K, regions_out) into a frame's values of the stage
+        # below laid out channel-major (K, regions + 1), the extra column log 1 (padding)
+        self.index: List[np.ndarray] = []
         for prev, stage in zip(stages[1:-1], stages[2:]):
-            self.index.append(_child_index(prev.oh, prev.ow, stage.ph, stage.pw, stage.perm, stage.k_in))
-        # shared weights (K_in, K_out); per-region ones (regions, K_in, K_out) for a (regions, batch, K_in) stack
-        # (floored at 1e-300 so that log never sees 0: the runtime needs no errstate per stage)
-        self.weights = [np.maximum(s.weights.T if s.weights.ndim == 2 else
+            idx = _child_index(prev.oh, prev.ow, stage.ph, stage.pw, stage.perm, stage.k_in)  # region * K + channel
+            regions = prev.oh * prev.ow
+            pad = idx == regions * stage.k_in
+            idx = np.where(pad, regions, (idx % stage.k_in) * (regions + 1) + idx // stage.k_in)
+            self.index.append(np.ascontiguousarray(idx.transpose(1, 2, 0)))
+        # shared weights (K_out, K_in) for (K_out, K_in) @ (batch, K_in, regions); per-region ones
+        # (regions, K_in, K_out) for a (regions, batch, K_in) stack (floored at 1e-300: log never sees 0)
+        self.weights = [np.maximum(s.weights if s.weights.ndim == 2 else
                                    s.weights.reshape(-1, s.k_out, s.k_in).transpose(0, 2, 1), 1e-300).copy()
                         for s in self.stages]
 
@@ -101,20 +111,36 @@ class FusedPass:
         return np.ascontiguousarray(np.concatenate(out, 0).transpose(1, 0, 2))
 
     def __call__(self, pixels: np.ndarray) -> np.ndarray:
-        """``(batch, C)`` log S_c from int levels ``(batch, H * W)`` (checked by the caller)."""
+        """``(batch, C)`` log S_c from int levels ``(batch, H * W)`` (checked by the caller), in chunks of
+        :data:`CHUNK` frames (every temporary of a chunk stays in cache)."""
         b = pixels.shape[0]
-        codes = np.einsum("bsp,p->bs", np.take(pixels, self.pixels, axis=1), self.powers)  # (b, slots)
-        x = np.take(self.table, codes + self.offsets, axis=0)  # (b, slots, K_0)
-        prod = np.einsum("brpk->brk", x.reshape(b, self.children[0], self.children[1], -1))
+        if b <= CHUNK:
+            return self._chunk(pixels)
+        return np.concatenate([self._chunk(pixels[i: i + CHUNK]) for i in range(0, b, CHUNK)], axis=0)
+
+    def _chunk(self, pixels: np.ndarray) -> np.ndarray:
+        """:meth:`__call__` of at most :data:`CHUNK` frames. Values are channel-major ``(b, K, regions)``
+        (stage 0: ``(K, b, regions)``): the per-region maximum, the shift and the products reduce over
+        outer axes, which numpy vectorizes (a max over a last axis of 8 is ten times slower)."""
+        b = pixels.shape[0]
+        codes = np.take(pixels, self.pixels, axis=1) @ self.powers  # (b, slots)
+        codes += self.offsets
+        x = np.take(self.table, codes, axis=1)  # (K_0, b, P_1 * regions_1)
+        k0 = x.shape[0]
+        prod = x.reshape(k0, b, self.children[1], self.children[0]).sum(axis=2).transpose(1, 0, 2)  # (b, K_0, regions_1)
         for i, w in enumerate(self.weights):
             if i > 0:  # the product of stage i + 1: one gather (padding and permutation folded in) and a sum
-                flat = np.concatenate([x.reshape(b, -1), np.zeros((b, 1))], axis=1)
-                prod = np.einsum("brpk->brk", np.take(flat, self.index[i - 1], axis=1))
-            m = prod.max(axis=2, keepdims=True)
+                prod = np.take(flat.reshape(b, -1), self.index[i - 1], axis=1).sum(axis=1)  # flat: the stage below
+            m = prod.max(axis=1, keepdims=True)  # (b, 1, regions)
             e = np.exp(prod - m)
             if w.ndim == 2:
-                y = e @ w
+                y = np.matmul(w, e)  # (K_out, K_in) @ (b, K_in, regions)
             else:
-                y = np.matmul(e.transpose(1, 0, 2), w).transpose(1, 0, 2)  # (regions, b, K_in) @ (regions, K_in, K_out)
-            x = np.log(y) + m  # (b, regions, K_out); y >= 1e-300 (weights floored)
-        return x.sum(axis=1)
+                y = np.matmul(e.transpose(2, 0, 1), w).transpose(1, 2, 0)  # (regions, b, K_in) @ (regions, K_in, K_out)
+            r = y.shape[2]
+            flat = np.empty((b, y.shape[1], r + 1))  # the values and one log-1 column, read by the next product
+            flat[:, :, r] = 0.0
+            x = flat[:, :, :r]
+            np.log(y, out=x)  # y >= 1e-300 (weights floored)
+            x += m
+        return x.sum(axis=2)
