@@ -257,7 +257,7 @@ class TensorizedSPN(nn.Module):
             bags = f[3]
         else:
             codes = levels.reshape(batch, self.num_pixels).index_select(1, f[0]).view(batch, -1, self.fused_patch)
-            rows = (torch.matmul(codes, f[1]) + f[2]).view(-1)  # (batch * slots_0,)
+            rows = torch.matmul(codes, f[1]).add_(f[2]).view(-1)  # (batch * slots_0,)
             bags = torch.arange(batch * self.fused_slots[1], device=rows.device) * self.fused_bags[0]
         x = torch.embedding_bag(f[4], rows, bags, False, 0)[0]  # mode 0: sum
         # slot-major (slots, batch, K); for one frame the same memory, a view
@@ -265,9 +265,9 @@ class TensorizedSPN(nn.Module):
         for i in range(1, self.num_stages):
             w = f[4 + i]
             m = x.amax(dim=2, keepdim=True)
-            e = torch.exp(x - m)
+            e = x.sub_(m).exp_()  # in place: x is this pass's own buffer (fewer large allocations in a batch)
             y = torch.matmul(e, w) if w.dim() == 2 else torch.bmm(e, w)  # >= 1e-30: finite log
-            x = torch.log(y) + m
+            x = y.log_().add_(m)
             if self.fused_bags[i] > 1:  # the product above (one child: nothing to multiply)
                 x = x.view(self.fused_slots[i + 1], self.fused_bags[i], batch, -1).sum(1)
         return x.view(batch, self.num_classes)
