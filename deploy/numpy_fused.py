@@ -10,10 +10,16 @@ change; every file the layer-by-layer evaluator reads, this pass reads too):
   ``r * configs + sum_p level_p * levels ** p``. Pixels a border patch lacks (the grid is
   padded with log 1) do not change its row, so they read pixel 0.
 * **One gather per product.** Each stage above reads its children through one precomputed
-  index ``(regions_out, patch, K)`` into the flattened values of the stage below plus one
-  trailing 0 (log 1): the padding of the grid and the channel ``permutation`` are folded into
-  the index, so a product is ``take + sum`` (no pad, reshape or take_along_axis copies).
+  index ``(patch, K, regions_out)`` into a frame's values of the stage below, channel-major
+  ``(K, regions + 1)`` with a last column of 0 (log 1): the padding of the grid and the channel
+  ``permutation`` are folded into the index, so a product is ``take + sum`` over the outer
+  ``patch`` axis (no pad, reshape or take_along_axis copies).
 * Sums are ``m + log(exp(x - m) @ w)`` with ``m`` the per-region maximum, as in the layered pass.
+* **Layout for batches.** Values are channel-major ``(batch, K, regions)`` (stage 0 reads
+  ``(K, batch, slots)`` from a channel-major table, slots child-major), so the maximum, the shift
+  and the products reduce over outer axes, which numpy vectorizes (a reduction over a last axis
+  of 8 channels is ten times slower); a batch runs in chunks of :data:`CHUNK` frames, whose
+  temporaries stay in cache. Batch 256 costs 0.25 ms per frame instead of 0.38 (docs/benchmarks.md).
 
 :class:`FusedPass` evaluates log S_c(x) (without the prior) of fully observed levels; the
 values equal the layer-by-layer pass up to float64 rounding (tests/test_convspn_export.py).

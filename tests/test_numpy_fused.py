@@ -46,3 +46,18 @@ def test_many_configurations_run_stage_by_stage() -> None:
     with torch.no_grad():
         expected = net.joint_from_levels(torch.from_numpy(pixels).view(-1, 45, 80), None, Mode.SUM).numpy()
     np.testing.assert_allclose(spn.class_log_joint(pixels), expected, rtol=1e-10)
+
+
+def test_a_batch_of_several_chunks_equals_the_layered_pass() -> None:
+    """A batch runs in chunks of CHUNK frames: one longer than two chunks (the last one partial) gives
+    the layered pass's values, row for row."""
+    from deploy.numpy_fused import CHUNK
+
+    levels, options = CASES["binary_shuffled"]
+    net = build_convspn(ConvSPNConfig(init_noise=1.0, **options), 45, 80, levels, 3, seed=7, dtype=torch.float64)
+    spn = NumpyTensorizedSPN(tensorized_arrays(net))
+    pixels = np.random.default_rng(4).integers(0, levels, (2 * CHUNK + 5, 3600))
+    fused = spn.class_log_joint(pixels)
+    assert fused.shape == (2 * CHUNK + 5, 3)
+    spn.fused = None
+    np.testing.assert_allclose(fused, spn.class_log_joint(pixels), rtol=1e-12, atol=1e-9)
