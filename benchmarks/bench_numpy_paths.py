@@ -1,7 +1,7 @@
 """The numpy runtime's fast paths against its reference paths and TorchScript, interleaved in one process.
 
     OMP_NUM_THREADS=1 python benchmarks/bench_numpy_paths.py [--rounds 7] [--calls 100] [--batch 256]
-        [--set channels=[4,4,4,8] components=4]
+        [--set channels=[4,4,4,8] components=4] [--against-fused old_numpy_fused.py] [--cpu-time]
 
 Builds the default ``structure=convspn`` policy behind ``preprocess=binarize`` (as
 ``bench_policy_ops.py``: data-initialised weights, which do not change the latency), exports
@@ -71,7 +71,13 @@ def main() -> int:
     ap.add_argument("--calls", type=int, default=100)
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--set", nargs="*", default=[], help="structure overrides, e.g. channels=[4,4,4,8]")
+    ap.add_argument("--against-fused", type=Path, default=None,
+                    help="another deploy/numpy_fused.py (e.g. `git show main:deploy/numpy_fused.py > old.py`) "
+                         "timed alongside as 'numpy (other fused)'")
+    ap.add_argument("--cpu-time", action="store_true",
+                    help="time with the thread's CPU clock (time.thread_time): leaves out waits for a core on a loaded machine")
     args = ap.parse_args()
+    clock = time.thread_time if args.cpu_time else time.perf_counter
     torch.set_num_threads(1)
     from deploy.numpy_runtime import load_npz
     from deploy.numpy_tensorized import NumpyTensorizedSPN
@@ -88,6 +94,16 @@ def main() -> int:
         layered.fused = None
         paths = {"numpy reference": reference_predict(runtime, layered), "numpy": runtime.predict,
                  "torch": load_policy(pt).predict}
+        if args.against_fused is not None:
+            import importlib.util
+
+            spec = importlib.util.spec_from_file_location("other_numpy_fused", args.against_fused)
+            other = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(other)
+            alt = load_npz(pt.with_suffix(".npz"))
+            s = alt.spn
+            s.fused = other.FusedPass(s.table, s.stages, s.height, s.width, s.num_values)
+            paths = {"numpy (other fused)": alt.predict, **paths}
     ref = paths["torch"](frames)
     for name, fn in paths.items():
         print(f"{name}: max |p - p_torch| = {np.abs(fn(frames) - ref).max():.2e}")
@@ -99,15 +115,16 @@ def main() -> int:
                 fn(one)
             calls = []
             for _ in range(args.calls):
-                t0 = time.perf_counter()
+                t0 = clock()
                 fn(one)
-                calls.append(time.perf_counter() - t0)
+                calls.append(clock() - t0)
             single[name].append(np.median(calls))
-            t0 = time.perf_counter()
+            t0 = clock()
             fn(frames)
-            batch[name].append((time.perf_counter() - t0) / len(frames))
+            batch[name].append((clock() - t0) / len(frames))
     print(f"\n{time.strftime('%Y-%m-%d %H:%M')}, torch {torch.__version__}, numpy {np.__version__}, 1 thread, "
-          f"load {' '.join(f'{x:.1f}' for x in os.getloadavg())}, {args.rounds} interleaved rounds\n")
+          f"load {' '.join(f'{x:.1f}' for x in os.getloadavg())}, {args.rounds} interleaved rounds, "
+          f"{'CPU' if args.cpu_time else 'wall'} time\n")
     print(f"| path | single ms/frame | batch {args.batch} ms/frame | batch speed-up | single vs torch |")
     print("|---|---|---|---|---|")
     t_single = 1e3 * np.median(single["torch"])
