@@ -51,6 +51,19 @@ def as_semiring(value: object) -> Semiring:
     raise ValueError(f"semiring must be Semiring.SUM_PRODUCT or Semiring.MAX_PRODUCT, got {value!r}")
 
 
+def require_semiring(value: object, where: str) -> Semiring:
+    """``value`` itself when it is a :class:`Semiring`; else ``ValueError`` naming ``where`` and the value.
+
+    Stricter than :func:`as_semiring`: bare ints are refused too, as scripted methods refuse
+    them, so eager and scripted callers see the same interface. Entry points of the dense
+    (tensorized) network call it, where an old ``use_max`` bool would otherwise pass as 0 / 1.
+    """
+    if isinstance(value, Semiring):
+        return value
+    hint = " (a bool: pass Semiring.MAX_PRODUCT for the old use_max=True)" if isinstance(value, bool) else ""
+    raise ValueError(f"{where}: semiring must be Semiring.SUM_PRODUCT or Semiring.MAX_PRODUCT, got {value!r}{hint}")
+
+
 def semiring_sum(scores: Tensor, dim: int, semiring: Semiring) -> Tensor:
     """The semiring's sum of log-values over ``dim``: log-sum-exp (sum-product) or ``amax`` (max-product).
 

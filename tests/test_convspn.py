@@ -6,7 +6,7 @@ import itertools
 import pytest
 import torch
 
-from spn_torch.layers.modes import Mode
+from spn_torch.semiring import Semiring
 from spn_torch.tensorized import ConvSPNConfig, ConvSPNConfigError, build_convspn, plan_stages
 
 H, W, LEVELS, C = 2, 4, 3, 3
@@ -109,10 +109,10 @@ def test_fused_first_stage_equals_explicit_leaves():
         levels = torch.randint(0, LEVELS, (6, H, W))
         missing = torch.rand(6, H, W) < 0.3
         params = net.log_params()
-        for mode in (Mode.SUM, Mode.MAX):
-            fused, _ = net.class_values(levels, missing, mode, params)
-            leaves = net.leaf(levels, missing, mode, params[0])
-            explicit, _ = net.class_values_from_leaves(leaves, mode, params)
+        for semiring in (Semiring.SUM_PRODUCT, Semiring.MAX_PRODUCT):
+            fused, _ = net.class_values(levels, missing, semiring, params)
+            leaves = net.leaf(levels, missing, semiring, params[0])
+            explicit, _ = net.class_values_from_leaves(leaves, semiring, params)
             assert torch.allclose(fused, explicit, atol=1e-10)
 
 
@@ -132,6 +132,44 @@ def test_torchscript_matches_eager_and_round_trips():
         assert torch.equal(mod.mpe(rows)[0], net.mpe(rows)[0])
     frozen = tiny("shuffled_per_region", seed=2).freeze()
     assert torch.allclose(torch.jit.script(frozen)(rows), net(rows))
+
+
+def test_leaf_view_takes_the_semiring_like_the_compiled_engine():
+    net = tiny("shuffled_per_region", seed=2)
+    rows = ROWS[::97].clone()
+    rows[::3, 1] = -1
+    scripted = torch.jit.script(net)
+    for mod in (net, scripted):
+        leaves = mod.leaf_values(rows)  # default: sum-product, missing from the negative entries
+        assert torch.allclose(mod.propagate(leaves)[:, -1], net(rows), atol=1e-12)
+        best = mod.leaf_values(rows, None, Semiring.MAX_PRODUCT)
+        assert not torch.allclose(best, leaves)  # missing pixels give their best log-probability, not 0
+        assert torch.allclose(mod.propagate(best, Semiring.MAX_PRODUCT)[:, -1], net.log_max(rows), atol=1e-12)
+
+
+def test_bools_and_ints_are_refused_as_semiring():
+    net = tiny("aligned_shared", seed=1)
+    rows = ROWS[:4]
+    levels = rows[:, : H * W].reshape(-1, H, W)
+    leaves = net.leaf_values(rows)
+    calls = {
+        "leaf_values": lambda s: net.leaf_values(rows, None, s),
+        "propagate": lambda s: net.propagate(leaves, s),
+        "joint_from_levels": lambda s: net.joint_from_levels(levels, None, s),
+        "class_values": lambda s: net.class_values(levels, None, s, net.log_params()),
+    }
+    for where, call in calls.items():
+        for bad in (True, False, 0, 1, "max"):
+            with pytest.raises(ValueError, match=f"TensorizedSPN.{where}: semiring must be Semiring.SUM_PRODUCT"):
+                call(bad)
+    with pytest.raises(ValueError, match="old use_max=True"):
+        net.leaf_values(rows, None, True)
+    # sampling is the top-down pass's own flag, not a semiring
+    with pytest.raises(ValueError, match="sample must be a bool"):
+        net.backtrack(rows, None, Semiring.MAX_PRODUCT)
+    scripted = torch.jit.script(net)
+    with pytest.raises(RuntimeError, match="Expected a value of type .*Semiring"):  # TorchScript checks the type
+        scripted.leaf_values(rows, None, True)
 
 
 def test_gradients_of_leaf_and_sum_parameters():
@@ -238,10 +276,10 @@ def test_frozen_network_answers_the_same():
             levels = torch.randint(0, levels_n, (7, H, W))
             missing = torch.rand(7, H, W) < 0.3
             for m in (None, missing):
-                for mode in (Mode.SUM, Mode.MAX):
-                    assert torch.allclose(frozen.joint_from_levels(levels, m, mode), live.joint_from_levels(levels, m, mode), atol=1e-10)
+                for semiring in (Semiring.SUM_PRODUCT, Semiring.MAX_PRODUCT):
+                    assert torch.allclose(frozen.joint_from_levels(levels, m, semiring), live.joint_from_levels(levels, m, semiring), atol=1e-10)
             scripted = torch.jit.script(frozen)
-            assert torch.allclose(scripted.joint_from_levels(levels, None, Mode.SUM), live.joint_from_levels(levels, None, Mode.SUM), atol=1e-10)
+            assert torch.allclose(scripted.joint_from_levels(levels, None, Semiring.SUM_PRODUCT), live.joint_from_levels(levels, None, Semiring.SUM_PRODUCT), atol=1e-10)
 
 
 FUSED_CASES = {  # grids padded at the first and at deeper stages, shared and per-region sums, both pairings
@@ -264,10 +302,10 @@ def test_fused_frozen_pass_matches_the_layers(case):
         frozen = build_convspn(cfg, h, w, levels_n, C, seed=5, dtype=torch.float64).freeze()
         assert len(frozen.frozen_fused) == 4 + frozen.num_stages
         levels = torch.randint(0, levels_n, (5, h, w))
-        want = live.joint_from_levels(levels, None, Mode.SUM)
+        want = live.joint_from_levels(levels, None, Semiring.SUM_PRODUCT)
         scripted = torch.jit.script(frozen)
         for net in (frozen, scripted):
-            assert torch.allclose(net.joint_from_levels(levels, None, Mode.SUM), want, rtol=0, atol=1e-10)
-            assert torch.allclose(net.joint_from_levels(levels[2:3], None, Mode.SUM), want[2:3], rtol=0, atol=1e-10)
+            assert torch.allclose(net.joint_from_levels(levels, None, Semiring.SUM_PRODUCT), want, rtol=0, atol=1e-10)
+            assert torch.allclose(net.joint_from_levels(levels[2:3], None, Semiring.SUM_PRODUCT), want[2:3], rtol=0, atol=1e-10)
         frozen.unfreeze()
-        assert frozen.frozen_fused == [] and torch.allclose(frozen.joint_from_levels(levels, None, Mode.SUM), want)
+        assert frozen.frozen_fused == [] and torch.allclose(frozen.joint_from_levels(levels, None, Semiring.SUM_PRODUCT), want)

@@ -10,7 +10,7 @@ from deploy.numpy_runtime import load_npz
 from deploy.runtime import load_policy
 from spn_torch.lane.policy import TensorizedPolicy, export_policy, policy_metadata
 from spn_torch.lane.preprocess import Preprocess
-from spn_torch.layers.modes import Mode
+from spn_torch.semiring import Semiring
 from spn_torch.tensorized import ConvSPNConfig, build_convspn
 from spn_torch.tensorized.export import load_tensorized, save_tensorized
 
@@ -106,8 +106,8 @@ def test_max_product_class_scores_in_both_runtimes(tmp_path: Path) -> None:
     x = frames()
     levels = policy.preprocess(torch.from_numpy(x)).view(-1, 45, 80)
     with torch.no_grad():
-        scores = policy.spn.joint_from_levels(levels, None, Mode.MAX)
-        joint = policy.spn.joint_from_levels(levels, None, Mode.SUM)
+        scores = policy.spn.joint_from_levels(levels, None, Semiring.MAX_PRODUCT)
+        joint = policy.spn.joint_from_levels(levels, None, Semiring.SUM_PRODUCT)
         probs, ev = policy.probs_and_evidence(torch.from_numpy(x))
     assert torch.allclose(probs, torch.softmax(scores / 1.3, 1)) and torch.allclose(ev, torch.logsumexp(joint, 1))
     _, npz = export_policy(policy, tmp_path / "policy.pt")

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from deploy.numpy_tensorized import NumpyTensorizedSPN
-from spn_torch.layers.modes import Mode
+from spn_torch.semiring import Semiring
 from spn_torch.tensorized import ConvSPNConfig, build_convspn
 from spn_torch.tensorized.export import tensorized_arrays
 
@@ -31,7 +31,7 @@ def test_fused_numpy_pass_equals_the_layered_pass_and_torch(case: str) -> None:
     layered = spn.class_log_joint(pixels)
     np.testing.assert_allclose(fused, layered, rtol=1e-12, atol=1e-9)
     with torch.no_grad():
-        torch_joint = net.freeze().joint_from_levels(torch.from_numpy(pixels).view(-1, 45, 80), None, Mode.SUM).numpy()
+        torch_joint = net.freeze().joint_from_levels(torch.from_numpy(pixels).view(-1, 45, 80), None, Semiring.SUM_PRODUCT).numpy()
     np.testing.assert_allclose(fused, torch_joint, rtol=1e-10, atol=1e-8)
     one = NumpyTensorizedSPN(tensorized_arrays(net))
     np.testing.assert_allclose(one.class_log_joint(pixels[3:4]), fused[3:4], rtol=1e-12, atol=1e-9)
@@ -44,7 +44,7 @@ def test_many_configurations_run_stage_by_stage() -> None:
     assert spn.fused is None
     pixels = np.random.default_rng(0).integers(0, 4, (2, 3600))
     with torch.no_grad():
-        expected = net.joint_from_levels(torch.from_numpy(pixels).view(-1, 45, 80), None, Mode.SUM).numpy()
+        expected = net.joint_from_levels(torch.from_numpy(pixels).view(-1, 45, 80), None, Semiring.SUM_PRODUCT).numpy()
     np.testing.assert_allclose(spn.class_log_joint(pixels), expected, rtol=1e-10)
 
 

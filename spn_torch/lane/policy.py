@@ -24,7 +24,7 @@ from deploy.spec import NUM_PIXELS
 from deploy.spec import SCHEMA as POLICY_SCHEMA
 from spn_torch.export import spn_arrays
 from spn_torch.lane.preprocess import Preprocess
-from spn_torch.layers.modes import Mode
+from spn_torch.semiring import Semiring
 from spn_torch.tensorized.export import tensorized_arrays
 from spn_torch.tensorized.network import TensorizedSPN
 
@@ -157,9 +157,9 @@ class TensorizedPolicy(SPNPolicy):
         """Class scores and log P(frame); a network classifying by max-product class scores
         (``spn.max_classes``, after hard gradient training) needs a second, sum-product pass."""
         levels = self.preprocess(frames).view(frames.shape[0], 45, 80)
-        joint = self.spn.joint_from_levels(levels, None, Mode.SUM)
+        joint = self.spn.joint_from_levels(levels, None, Semiring.SUM_PRODUCT)
         if self.spn.max_classes:
-            return self.spn.joint_from_levels(levels, None, Mode.MAX), torch.logsumexp(joint, dim=1)
+            return self.spn.joint_from_levels(levels, None, Semiring.MAX_PRODUCT), torch.logsumexp(joint, dim=1)
         return joint, torch.logsumexp(joint, dim=1)
 
 

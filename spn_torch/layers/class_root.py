@@ -7,7 +7,8 @@ from typing import Optional
 import torch
 from torch import Tensor, nn
 
-from spn_torch.layers.modes import Mode, choose_last, reduce_last
+from spn_torch.layers.dense_reduce import choose_last, reduce_last
+from spn_torch.semiring import Semiring
 
 
 class ClassRootLayer(nn.Module):
@@ -38,11 +39,11 @@ class ClassRootLayer(nn.Module):
                       "class values must be (batch, num_classes)")
         return class_values + log_prior + class_leaves
 
-    def forward(self, class_values: Tensor, class_leaves: Tensor, mode: Mode, log_prior: Tensor) -> Tensor:
+    def forward(self, class_values: Tensor, class_leaves: Tensor, semiring: Semiring, log_prior: Tensor) -> Tensor:
         """Root log-value ``(batch,)`` from ``class_values`` ``(batch, num_classes)`` (log S_c(x)) and
-        the indicator leaves ``class_leaves`` ``(batch, num_classes)`` (0 or log 0)."""
-        return reduce_last(self.joint(class_values, class_leaves, log_prior), mode)
+        the indicator leaves ``class_leaves`` ``(batch, num_classes)`` (0 or log 0), in ``semiring``."""
+        return reduce_last(self.joint(class_values, class_leaves, log_prior), semiring)
 
-    def backtrack(self, class_values: Tensor, class_leaves: Tensor, mode: Mode, log_prior: Tensor) -> Tensor:
-        """The class ``(batch,)`` int64 the root follows (MPE: best; Mode.SAMPLE: drawn)."""
-        return choose_last(self.joint(class_values, class_leaves, log_prior), mode)
+    def backtrack(self, class_values: Tensor, class_leaves: Tensor, sample: bool, log_prior: Tensor) -> Tensor:
+        """The class ``(batch,)`` int64 the root follows (``sample=False``: the best, MPE; ``sample=True``: drawn)."""
+        return choose_last(self.joint(class_values, class_leaves, log_prior), sample)

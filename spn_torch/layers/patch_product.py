@@ -57,7 +57,7 @@ class PatchProductLayer(nn.Module):
         self.register_buffer("permutation", perm)
 
     def forward(self, x: Tensor) -> Tensor:
-        """``(batch, height, width, channels) -> (batch, out_height, out_width, channels)``, in every mode."""
+        """``(batch, height, width, channels) -> (batch, out_height, out_width, channels)``, in either semiring."""
         torch._assert(x.dim() == 4 and x.shape[1] == self.height and x.shape[2] == self.width
                       and x.shape[3] == self.channels, "patch product input has the wrong shape")
         batch = x.shape[0]

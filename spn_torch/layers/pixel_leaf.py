@@ -7,8 +7,8 @@ from typing import Optional
 import torch
 from torch import Tensor, nn
 
-from spn_torch.layers.modes import Mode
 from spn_torch.layers.patch_product import PatchProductLayer
+from spn_torch.semiring import Semiring
 
 
 class PixelCategoricalLayer(nn.Module):
@@ -47,15 +47,15 @@ class PixelCategoricalLayer(nn.Module):
         """Normalized leaf log-probabilities ``(height, width, levels, components)``."""
         return torch.log_softmax(self.logits, dim=2)
 
-    def forward(self, levels: Tensor, missing: Optional[Tensor], mode: Mode, log_probs: Tensor) -> Tensor:
+    def forward(self, levels: Tensor, missing: Optional[Tensor], semiring: Semiring, log_probs: Tensor) -> Tensor:
         """Leaf log-values ``(batch, height, width, components)``.
 
         Args:
             levels: int64 ``(batch, height, width)`` pixel values in ``0 .. levels - 1`` (any
                 value where ``missing``).
             missing: bool ``(batch, height, width)`` marginalized pixels, or None (all observed).
-                Their leaves give log 1 = 0, or in ``Mode.MAX`` the leaf's largest log-probability.
-            mode: ``Mode.SUM``, ``Mode.MAX`` or ``Mode.SAMPLE`` (see :mod:`spn_torch.layers.modes`).
+                Their leaves give log 1 = 0, or in max-product the leaf's largest log-probability.
+            semiring: ``Semiring.SUM_PRODUCT`` or ``Semiring.MAX_PRODUCT`` (:mod:`spn_torch.semiring`).
             log_probs: :meth:`log_probs` (passed in so callers can precompute or differentiate it).
         """
         batch = levels.shape[0]
@@ -71,26 +71,26 @@ class PixelCategoricalLayer(nn.Module):
             vals = vals.view(batch, self.height, self.width, self.components)
         if missing is None:
             return vals
-        if mode == Mode.MAX:
+        if semiring == Semiring.MAX_PRODUCT:
             fill = log_probs.amax(dim=2).unsqueeze(0)
         else:
             fill = torch.zeros(1, 1, 1, 1, dtype=vals.dtype, device=vals.device)
         return torch.where(missing.unsqueeze(-1), fill, vals)
 
-    def patch_values(self, levels: Tensor, missing: Optional[Tensor], mode: Mode, log_probs: Tensor,
+    def patch_values(self, levels: Tensor, missing: Optional[Tensor], semiring: Semiring, log_probs: Tensor,
                      product: PatchProductLayer, table: Optional[Tensor] = None,
                      rows: Optional[Tensor] = None) -> Tensor:
         """The leaves followed by the first patch product ``product``, fused:
         ``(batch, H, W) -> (batch, out_height, out_width, K)``, equal to
-        ``product(self(levels, missing, mode, log_probs))``.
+        ``product(self(levels, missing, semiring, log_probs))``.
 
         Level 0 of every pixel is the base: each patch adds its pixels' level-0 log-probabilities
         (a constant ``(patches, K)``) plus, through one batched matmul per patch, the change
         ``log p(v) - log p(0)`` of each pixel's actual value ``v`` (one-hot over the levels
-        ``1 .. L-1`` and, when ``missing`` is given, the missing slot: 0 or in ``Mode.MAX`` the
+        ``1 .. L-1`` and, when ``missing`` is given, the missing slot: 0 or in max-product the
         leaf's maximum). For binary pixels the one-hot is the pixel itself. The
         ``(batch, H, W, K)`` leaf tensor is never built (several times less memory traffic).
-        With a precomputed flat ``table`` (:meth:`patch_table` of ``mode`` as ``(rows, K)``)
+        With a precomputed flat ``table`` (:meth:`patch_table` of ``semiring`` as ``(rows, K)``)
         and its ``rows`` (:meth:`patch_rows`), as a frozen network keeps them, the products are
         gathered from it instead: fewer operations for small batches.
         """
@@ -103,7 +103,7 @@ class PixelCategoricalLayer(nn.Module):
             picked = table.index_select(0, (per_patch + rows).reshape(-1))
             out = picked.view(batch, product.out_height * product.out_width, product.patch_h * product.patch_w, -1).sum(2)
             return out.reshape(batch, product.out_height, product.out_width, self.components)
-        full = self.patch_table(log_probs, mode, product)  # (patches, P, levels + 1, K)
+        full = self.patch_table(log_probs, semiring, product)  # (patches, P, levels + 1, K)
         base = full[:, :, 0]
         slots = self.levels if missing is not None else self.levels - 1
         deltas = (full[:, :, 1 : 1 + slots] - base.unsqueeze(2)).reshape(full.shape[0], -1, self.components)
@@ -120,11 +120,11 @@ class PixelCategoricalLayer(nn.Module):
         n = product.out_height * product.out_width * product.patch_h * product.patch_w
         return torch.arange(n, device=self.row_offset.device) * (self.levels + 1)
 
-    def patch_table(self, log_probs: Tensor, mode: Mode, product: PatchProductLayer) -> Tensor:
+    def patch_table(self, log_probs: Tensor, semiring: Semiring, product: PatchProductLayer) -> Tensor:
         """``(num_patches, patch_h * patch_w, levels + 1, K)``: every pixel's table plus its
-        missing slot (0, or the maximum in ``Mode.MAX``), channels permuted like ``product``,
+        missing slot (0, or the maximum in max-product), channels permuted like ``product``,
         all-zero rows for padding pixels."""
-        if mode == Mode.MAX:
+        if semiring == Semiring.MAX_PRODUCT:
             miss = log_probs.amax(dim=2, keepdim=True)
         else:
             miss = torch.zeros(self.height, self.width, 1, self.components, dtype=log_probs.dtype, device=log_probs.device)

@@ -7,7 +7,8 @@ from typing import Optional
 import torch
 from torch import Tensor, nn
 
-from spn_torch.layers.modes import Mode, choose_last, reduce_last
+from spn_torch.layers.dense_reduce import choose_last, reduce_last
+from spn_torch.semiring import Semiring
 
 
 class RegionSumLayer(nn.Module):
@@ -18,9 +19,10 @@ class RegionSumLayer(nn.Module):
     for every region, i.e. a 1x1 convolution in log space) or ``softmax(logits)[h, w, o, :]``
     (per-region weights ``(height, width, out_channels, in_channels)``).
 
-    The ``Mode.SUM`` pass is one batched matmul in linear space around the per-region maximum
-    (``m + log(exp(x - m) @ w^T)``, the log-sum-exp trick); ``Mode.MAX`` and ``Mode.SAMPLE`` materialize
-    ``(batch, height, width, out_channels, in_channels)`` and reduce it.
+    The sum-product pass is one batched matmul in linear space around the per-region maximum
+    (``m + log(exp(x - m) @ w^T)``, the log-sum-exp trick); the max-product pass materializes
+    ``(batch, height, width, out_channels, in_channels)`` and reduces it. :meth:`backtrack` is
+    the top-down step of MPE and of sampling.
 
     Args:
         height, width: the grid; in_channels, out_channels: channel counts.
@@ -49,19 +51,20 @@ class RegionSumLayer(nn.Module):
         return torch.log_softmax(self.logits, dim=-1)
 
     def linear_weights(self, log_weights: Tensor) -> Tensor:
-        """The weights as the ``SUM`` pass multiplies them: ``(in, out)`` shared, ``(h, w, out, in)`` per
+        """The weights as the sum-product pass multiplies them: ``(in, out)`` shared, ``(h, w, out, in)`` per
         region, floored at 1e-30 (so ``exp(x - m) @ w`` >= 1e-30: the largest child gives 1)."""
         w = torch.exp(log_weights).clamp_min(1e-30)
         return w.t().contiguous() if self.shared else w
 
-    def forward(self, x: Tensor, mode: Mode, log_weights: Tensor, weights: Optional[Tensor] = None) -> Tensor:
+    def forward(self, x: Tensor, semiring: Semiring, log_weights: Tensor, weights: Optional[Tensor] = None) -> Tensor:
         """``(batch, height, width, in_channels) -> (batch, height, width, out_channels)`` log-values.
 
-        ``weights``: :meth:`linear_weights` precomputed (a frozen network keeps them), else derived.
+        ``weights``: :meth:`linear_weights` precomputed (a frozen network keeps them), else derived;
+        only the sum-product pass reads them.
         """
         torch._assert(x.dim() == 4 and x.shape[1] == self.height and x.shape[2] == self.width
                       and x.shape[3] == self.in_channels, "region sum input has the wrong shape")
-        if mode == Mode.SUM:
+        if semiring == Semiring.SUM_PRODUCT:
             # the shift m cancels in the value and in the gradient, so it needs no backward pass
             m = x.detach().amax(dim=-1, keepdim=True)
             e = torch.exp(x - m)
@@ -71,7 +74,7 @@ class RegionSumLayer(nn.Module):
             else:  # one batched matmul per region (einsum puts the regions in the batch dimension)
                 y = torch.einsum("bhwi,hwoi->bhwo", e, w)
             return torch.log(y) + m  # y >= 1e-30 (floored weights), so the log stays finite
-        return reduce_last(x.unsqueeze(-2) + log_weights, mode)
+        return reduce_last(x.unsqueeze(-2) + log_weights, semiring)
 
     def selected_log_weights(self, chosen: Tensor, log_weights: Tensor) -> Tensor:
         """Log-weights ``(batch, height, width, in_channels)`` of the sum node ``chosen``
@@ -83,12 +86,13 @@ class RegionSumLayer(nn.Module):
         idx = chosen.view(chosen.shape[0], self.height, self.width, 1, 1).expand(-1, -1, -1, 1, self.in_channels)
         return lw.gather(3, idx).squeeze(3)
 
-    def backtrack(self, x: Tensor, chosen: Tensor, mode: Mode, log_weights: Tensor) -> Tensor:
+    def backtrack(self, x: Tensor, chosen: Tensor, sample: bool, log_weights: Tensor) -> Tensor:
         """Top-down: the child (input channel) ``(batch, height, width)`` int64 that the active sum
         node ``chosen`` ``(batch, height, width)`` of each region follows, given this layer's
-        upward input ``x`` ``(batch, height, width, in_channels)`` (max-product values for MPE,
-        sum-product values for sampling)."""
-        return choose_last(x + self.selected_log_weights(chosen, log_weights), mode)
+        upward input ``x`` ``(batch, height, width, in_channels)``: the best child (``sample=False``,
+        on max-product values: MPE) or one drawn with probability ``w_j S_j`` (``sample=True``, on
+        sum-product values)."""
+        return choose_last(x + self.selected_log_weights(chosen, log_weights), sample)
 
     def edge_counts(self, chosen: Tensor, child: Tensor, weight: Tensor) -> Tensor:
         """How often each edge is followed, the shape of ``logits``: ``chosen``/``child``

@@ -31,7 +31,7 @@ from typing import Dict, Iterable, Iterator, List, Optional, Tuple
 import torch
 from torch import Tensor
 
-from spn_torch.layers.modes import Mode
+from spn_torch.semiring import Semiring
 from spn_torch.learning.config import WeightLearningConfig
 from spn_torch.learning.evaluate import labels_of
 from spn_torch.learning.protocols import WeightLearner
@@ -71,9 +71,9 @@ class TensorizedModel:
             idx = perm[start : start + batch_size]
             yield levels.index_select(0, idx), y.index_select(0, idx)
 
-    def joint(self, levels: Tensor, mode: Mode) -> Tensor:
-        """log P(x, y = c) ``(batch, C)`` (``Mode.MAX``: the max-product values)."""
-        return self.net.joint_from_levels(levels, None, mode)
+    def joint(self, levels: Tensor, semiring: Semiring) -> Tensor:
+        """log P(x, y = c) ``(batch, C)`` (``Semiring.MAX_PRODUCT``: the max-product values)."""
+        return self.net.joint_from_levels(levels, None, semiring)
 
     @torch.no_grad()
     def evaluate(self, data: Data) -> Dict[str, float]:
@@ -85,9 +85,9 @@ class TensorizedModel:
         for start in range(0, levels.shape[0], EVAL_BATCH):
             yb = y[start : start + EVAL_BATCH]
             lb = levels[start : start + EVAL_BATCH]
-            joint = self.joint(lb, Mode.SUM)
+            joint = self.joint(lb, Semiring.SUM_PRODUCT)
             ll += float(joint.gather(1, yb.unsqueeze(1)).sum())
-            scores = self.joint(lb, Mode.MAX) if self.net.max_classes else joint
+            scores = self.joint(lb, Semiring.MAX_PRODUCT) if self.net.max_classes else joint
             cll += float((scores.gather(1, yb.unsqueeze(1)).squeeze(1) - torch.logsumexp(scores, dim=1)).sum())
             correct += int((scores.argmax(dim=1) == yb).sum())
         n = max(int(levels.shape[0]), 1)
@@ -111,8 +111,8 @@ class TensorizedModel:
 def batch_objective(model: TensorizedModel, batch: Data, method: str, hybrid: float) -> Tensor:
     """The per-row objective ``(batch,)`` that method ``method`` ascends (see the module doc)."""
     levels, y = batch
-    mode = Mode.MAX if method in ("hd", "hg") else Mode.SUM
-    joint = model.joint(levels, mode)
+    semiring = Semiring.MAX_PRODUCT if method in ("hd", "hg") else Semiring.SUM_PRODUCT
+    joint = model.joint(levels, semiring)
     picked = joint.gather(1, y.unsqueeze(1)).squeeze(1)
     scale = 1.0 / model.net.num_vars
     if method in ("g", "hg"):

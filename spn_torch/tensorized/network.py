@@ -10,9 +10,13 @@ pixel-sensitivity maps (:meth:`leaf_values`, :meth:`propagate`, ``categorical.va
 Layout inside: leaves ``(batch, H, W, K)``; stage ``i`` multiplies patches of its input grid
 and mixes the products with ``channels[i]`` sums per region; the last stage has one sum per
 class per region, one product over the last grid gives ``log S_c(x)`` ``(batch, C)``, and the
-root adds ``log P(c)`` and the class indicators. MPE and sampling run the upward pass and then
-a top-down pass that follows one child per active sum (exact, batched, no autograd, so it
-also runs under ``torch.inference_mode``).
+root adds ``log P(c)`` and the class indicators. Upward passes take a
+:class:`~spn_torch.semiring.Semiring` (``SUM_PRODUCT`` / ``MAX_PRODUCT``), as
+:class:`CompiledSPN`'s do; eager callers passing anything else (an old ``use_max`` bool, a
+bare int) get a ``ValueError``. MPE and sampling run the upward pass (max-product for MPE,
+sum-product for sampling) and then :meth:`backtrack`, a top-down pass that follows one child
+per active sum: the best one, or with ``sample=True`` a drawn one (exact, batched, no autograd,
+so it also runs under ``torch.inference_mode``).
 """
 
 
@@ -22,11 +26,12 @@ import torch
 from torch import Tensor, nn
 
 from spn_torch.layers.class_root import ClassRootLayer
-from spn_torch.layers.modes import Mode, choose_last
+from spn_torch.layers.dense_reduce import choose_last
 from spn_torch.layers.patch_product import PatchProductLayer
 from spn_torch.layers.pixel_leaf import PixelCategoricalLayer
 from spn_torch.layers.region_sum import RegionSumLayer
 from spn_torch.logspace import LOG_ZERO
+from spn_torch.semiring import Semiring, require_semiring
 from spn_torch.tensorized.fused import build_fused
 
 LOOKUP_CONFIGS: int = 4096  # a frozen network tabulates its first stage up to this many patch configurations
@@ -133,7 +138,7 @@ class TensorizedSPN(nn.Module):
         self.frozen = False
         with torch.no_grad():
             params = [p.detach().clone() for p in self.log_params()]
-            table = self.leaf.patch_table(params[0], Mode.SUM, self.stages[0].product)
+            table = self.leaf.patch_table(params[0], Semiring.SUM_PRODUCT, self.stages[0].product)
             linear = [table.reshape(-1, self.components).contiguous(), self.leaf.patch_rows(self.stages[0].product)]
             for i, stage in enumerate(self.stages):
                 linear.append(stage.sum.linear_weights(params[i + 1]))
@@ -166,7 +171,7 @@ class TensorizedSPN(nn.Module):
         # table: (patches, P, levels + 1, K); products of every configuration: (configs, patches, K)
         gathered = table[:, torch.arange(size).unsqueeze(0).expand(configs, -1), digits]  # (patches, configs, P, K)
         prods = gathered.sum(2).permute(1, 0, 2).reshape(configs, product.out_height, product.out_width, self.components)
-        sums = self.stages[0].sum(prods, Mode.SUM, log_weights)  # (configs, h, w, K_out)
+        sums = self.stages[0].sum(prods, Semiring.SUM_PRODUCT, log_weights)  # (configs, h, w, K_out)
         values = sums.reshape(configs, n, -1).permute(1, 0, 2).reshape(n * configs, -1).contiguous()
         return [values, torch.arange(n) * configs, powers]
 
@@ -214,32 +219,49 @@ class TensorizedSPN(nn.Module):
         zero = torch.zeros(1, dtype=dtype, device=labels.device)
         return torch.where(hit, zero, torch.full_like(zero, self.log_zero))
 
+    # ------------------------------------------------------------------ semiring checks
+    @torch.jit.unused
+    def _check_semiring(self, semiring: Semiring, where: str) -> None:
+        """Eager callers: ``ValueError`` unless ``semiring`` is a :class:`Semiring` (scripted
+        methods refuse other types themselves)."""
+        require_semiring(semiring, f"TensorizedSPN.{where}")
+
+    @torch.jit.unused
+    def _check_sample(self, sample: bool) -> None:
+        """Eager callers: ``ValueError`` unless ``sample`` is a bool (a semiring is no top-down choice)."""
+        if not isinstance(sample, bool):
+            raise ValueError(f"TensorizedSPN.backtrack: sample must be a bool (False: MPE, True: sampling), got {sample!r}")
+
     # ------------------------------------------------------------------ upward pass
-    def class_values(self, levels: Tensor, missing: Optional[Tensor], mode: Mode,
+    def class_values(self, levels: Tensor, missing: Optional[Tensor], semiring: Semiring,
                      params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
-        """``log S_c(x)`` ``(batch, C)`` from pixels ``(batch, H, W)``, and each stage's sum input
-        (its products ``(batch, h, w, channels)``) plus the top product's input. The leaves and
-        the first product run fused (:meth:`PixelCategoricalLayer.patch_values`)."""
-        fast = self.frozen and mode == Mode.SUM
+        """``log S_c(x)`` ``(batch, C)`` in ``semiring`` from pixels ``(batch, H, W)``, and each
+        stage's sum input (its products ``(batch, h, w, channels)``) plus the top product's input.
+        The leaves and the first product run fused (:meth:`PixelCategoricalLayer.patch_values`)."""
+        if not torch.jit.is_scripting():
+            self._check_semiring(semiring, "class_values")
+        fast = self.frozen and semiring == Semiring.SUM_PRODUCT
         table: Optional[Tensor] = self.frozen_linear[0] if fast else None
         rows: Optional[Tensor] = self.frozen_linear[1] if fast else None
-        first = self.leaf.patch_values(levels, missing, mode, params[0], self.stages[0].product, table, rows)
-        return self._above(first, mode, params)
+        first = self.leaf.patch_values(levels, missing, semiring, params[0], self.stages[0].product, table, rows)
+        return self._above(first, semiring, params)
 
-    def class_values_from_leaves(self, leaves: Tensor, mode: Mode, params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
+    def class_values_from_leaves(self, leaves: Tensor, semiring: Semiring, params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
         """:meth:`class_values` from leaf log-values ``(batch, H, W, K)`` (any values, e.g. perturbed ones)."""
-        return self._above(self.stages[0].product(leaves), mode, params)
+        if not torch.jit.is_scripting():
+            self._check_semiring(semiring, "class_values_from_leaves")
+        return self._above(self.stages[0].product(leaves), semiring, params)
 
-    def _above(self, first: Tensor, mode: Mode, params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
+    def _above(self, first: Tensor, semiring: Semiring, params: List[Tensor]) -> Tuple[Tensor, List[Tensor]]:
         """The stages from the first stage's products ``first`` up."""
         inputs: List[Tensor] = []
         x = first
-        fast = self.frozen and mode == Mode.SUM
+        fast = self.frozen and semiring == Semiring.SUM_PRODUCT
         for i, stage in enumerate(self.stages):
             p = x if i == 0 else stage.product(x)
             inputs.append(p)
             weights: Optional[Tensor] = self.frozen_linear[i + 2] if fast else None
-            x = stage.sum(p, mode, params[i + 1], weights)
+            x = stage.sum(p, semiring, params[i + 1], weights)
         inputs.append(x)
         return self.top(x).reshape(x.shape[0], self.num_classes), inputs
 
@@ -272,37 +294,40 @@ class TensorizedSPN(nn.Module):
                 x = x.view(self.fused_slots[i + 1], self.fused_bags[i], batch, -1).sum(1)
         return x.view(batch, self.num_classes)
 
-    def joint_from_levels(self, levels: Tensor, missing: Optional[Tensor], mode: Mode) -> Tensor:
+    def joint_from_levels(self, levels: Tensor, missing: Optional[Tensor], semiring: Semiring) -> Tensor:
         """log P(x, y = c) ``(batch, C)`` from pixel levels ``(batch, H, W)`` (``missing`` summed out,
-        or maxed out in ``Mode.MAX`` mode; None: all observed): the training entry point, without
-        building rows. A frozen network answers fully observed sum-product queries through its
-        fused tables when it has them (:meth:`_fused_class_values`)."""
+        or maxed out in ``Semiring.MAX_PRODUCT``, which gives log max_h P(x, y = c, h); None: all
+        observed): the training entry point, without building rows. A frozen network answers
+        fully observed sum-product queries through its fused tables when it has them
+        (:meth:`_fused_class_values`)."""
+        if not torch.jit.is_scripting():
+            self._check_semiring(semiring, "joint_from_levels")
         params = self.log_params()
-        if self.frozen and mode == Mode.SUM and missing is None and len(self.frozen_fused) > 0:
+        if self.frozen and semiring == Semiring.SUM_PRODUCT and missing is None and len(self.frozen_fused) > 0:
             return self._fused_class_values(levels) + params[-1]
-        cv, _ = self.class_values(levels, missing, mode, params)
+        cv, _ = self.class_values(levels, missing, semiring, params)
         return cv + params[-1]
 
     def class_scores_from_levels(self, levels: Tensor, missing: Optional[Tensor]) -> Tensor:
         """The class scores ``(batch, C)`` the network classifies with: log P(x, y) or, with
         :attr:`max_classes`, the max-product value log max_h P(x, y, h)."""
-        return self.joint_from_levels(levels, missing, Mode.MAX if self.max_classes else Mode.SUM)
+        return self.joint_from_levels(levels, missing, Semiring.MAX_PRODUCT if self.max_classes else Semiring.SUM_PRODUCT)
 
-    def _root(self, x: Tensor, missing: Optional[Tensor], mode: Mode) -> Tensor:
+    def _root(self, x: Tensor, missing: Optional[Tensor], semiring: Semiring) -> Tensor:
         levels, pmiss, labels, lmiss = self.split_rows(x, missing)
         params = self.log_params()
-        cv, _ = self.class_values(levels, pmiss, mode, params)
-        return self.root(cv, self.class_leaves(labels, lmiss, cv.dtype), mode, params[-1])
+        cv, _ = self.class_values(levels, pmiss, semiring, params)
+        return self.root(cv, self.class_leaves(labels, lmiss, cv.dtype), semiring, params[-1])
 
     # ------------------------------------------------------------------ queries
     def forward(self, x: Tensor, missing: Optional[Tensor] = None) -> Tensor:
         """log S(x), ``(batch, num_vars) -> (batch,)``; missing variables are summed out."""
-        return self._root(x, missing, Mode.SUM)
+        return self._root(x, missing, Semiring.SUM_PRODUCT)
 
     @torch.jit.export
     def log_max(self, x: Tensor, missing: Optional[Tensor] = None) -> Tensor:
         """log of the max-product value ``(batch,)``: the MPE probability of the missing variables."""
-        return self._root(x, missing, Mode.MAX)
+        return self._root(x, missing, Semiring.MAX_PRODUCT)
 
     @torch.jit.export
     def class_log_joint(self, x: Tensor, class_var: int, num_classes: int, missing: Optional[Tensor] = None) -> Tensor:
@@ -330,43 +355,47 @@ class TensorizedSPN(nn.Module):
 
     # ------------------------------------------------------------------ top-down
     @torch.jit.export
-    def backtrack(self, x: Tensor, missing: Optional[Tensor], mode: Mode) -> Tuple[Tensor, Tensor, List[Tensor], Tensor]:
-        """Induced trees of a batch: ``Mode.MAX`` follows the best child (MPE), ``Mode.SAMPLE`` draws one.
+    def backtrack(self, x: Tensor, missing: Optional[Tensor], sample: bool) -> Tuple[Tensor, Tensor, List[Tensor], Tensor]:
+        """Induced trees of a batch: ``sample=False`` follows the best child over max-product values
+        (MPE), ``sample=True`` draws one over sum-product values (exact sampling).
 
         Returns:
             ``classes`` ``(batch,)`` the root's child; ``components`` ``(batch, H, W)`` the active
             leaf of every pixel; per stage (bottom up) two tensors ``(batch, h, w)``: the active
             sum of each region and the product it follows (flattened list ``[sum0, child0, sum1,
-            ...]``); and the upward root value ``(batch,)``.
+            ...]``); and the upward root value ``(batch,)`` (in the upward pass's semiring).
         """
+        if not torch.jit.is_scripting():
+            self._check_sample(sample)
         if missing is None:
             missing = self.default_missing(x)
         levels, pmiss, labels, lmiss = self.split_rows(x, missing)
-        up = Mode.MAX if mode == Mode.MAX else Mode.SUM
+        up = Semiring.SUM_PRODUCT if sample else Semiring.MAX_PRODUCT
         params = self.log_params()
         cv, inputs = self.class_values(levels, pmiss, up, params)
         cl = self.class_leaves(labels, lmiss, cv.dtype)
         root = self.root(cv, cl, up, params[-1])
-        classes = self.root.backtrack(cv, cl, mode, params[-1])
+        classes = self.root.backtrack(cv, cl, sample, params[-1])
         batch = x.shape[0]
         chosen = self.top.backtrack(classes.view(batch, 1, 1))
         picks: List[Tensor] = []
         j = self.num_stages - 1
         for stage in self.stages_top_down:
-            child = stage.sum.backtrack(inputs[j], chosen, mode, params[j + 1])
+            child = stage.sum.backtrack(inputs[j], chosen, sample, params[j + 1])
             picks.insert(0, child)
             picks.insert(0, chosen)
             chosen = stage.product.backtrack(child)
             j -= 1
         return classes, chosen, picks, root
 
-    def _fill(self, x: Tensor, missing: Tensor, classes: Tensor, components: Tensor, mode: Mode) -> Tensor:
-        """Rows ``(batch, num_vars)`` float: observed entries kept, missing ones from the active leaves."""
+    def _fill(self, x: Tensor, missing: Tensor, classes: Tensor, components: Tensor, sample: bool) -> Tensor:
+        """Rows ``(batch, num_vars)`` float: observed entries kept, missing ones from the active leaves
+        (their most probable level, or with ``sample`` a drawn one)."""
         lp = self.log_params()[0]  # (H, W, L, K)
         batch = x.shape[0]
         idx = components.view(batch, self.height, self.width, 1, 1).expand(-1, -1, -1, self.num_values, 1)
         chosen = lp.unsqueeze(0).expand(batch, -1, -1, -1, -1).gather(4, idx).squeeze(4)  # (B, H, W, L)
-        values = choose_last(chosen, mode).reshape(batch, self.num_pixels)
+        values = choose_last(chosen, sample).reshape(batch, self.num_pixels)
         filled = torch.cat([values, classes.unsqueeze(1)], 1).to(lp.dtype)
         xf = torch.where(missing, torch.zeros_like(x), x).to(lp.dtype)
         return torch.where(missing, filled, xf)
@@ -376,8 +405,8 @@ class TensorizedSPN(nn.Module):
         """Most probable completion: ``(rows (batch, num_vars) float, log max-product value (batch,))``."""
         if missing is None:
             missing = self.default_missing(x)
-        classes, comps, _, root = self.backtrack(x, missing, Mode.MAX)
-        return self._fill(x, missing, classes, comps, Mode.MAX), root
+        classes, comps, _, root = self.backtrack(x, missing, False)
+        return self._fill(x, missing, classes, comps, False), root
 
     @torch.jit.export
     def sample(self, x: Tensor, missing: Optional[Tensor] = None) -> Tensor:
@@ -388,8 +417,8 @@ class TensorizedSPN(nn.Module):
         """
         if missing is None:
             missing = self.default_missing(x)
-        classes, comps, _, _ = self.backtrack(x, missing, Mode.SAMPLE)
-        return self._fill(x, missing, classes, comps, Mode.SAMPLE)
+        classes, comps, _, _ = self.backtrack(x, missing, True)
+        return self._fill(x, missing, classes, comps, True)
 
     @torch.jit.export
     def mpe_counts(self, x: Tensor, missing: Optional[Tensor] = None, weight: Optional[Tensor] = None) -> List[Tensor]:
@@ -401,7 +430,7 @@ class TensorizedSPN(nn.Module):
         """
         if missing is None:
             missing = self.default_missing(x)
-        classes, comps, picks, root = self.backtrack(x, missing, Mode.MAX)
+        classes, comps, picks, root = self.backtrack(x, missing, False)
         levels, pmiss, _, _ = self.split_rows(x, missing)
         batch = x.shape[0]
         w = torch.ones(batch, dtype=root.dtype, device=x.device) if weight is None else weight.to(root.dtype)
@@ -420,24 +449,28 @@ class TensorizedSPN(nn.Module):
 
     # ------------------------------------------------------------------ leaf view
     @torch.jit.export
-    def leaf_values(self, x: Tensor, missing: Tensor, use_max: bool) -> Tensor:
-        """``(batch, H * W * K + C)`` log-values of all leaves: pixel leaves (pixel-major), then the
-        class indicators; ``categorical.var`` names each one's variable."""
+    def leaf_values(self, x: Tensor, missing: Optional[Tensor] = None, semiring: Semiring = Semiring.SUM_PRODUCT) -> Tensor:
+        """``(batch, H * W * K + C)`` log-values of all leaves in ``semiring`` (a missing pixel's
+        leaf gives 0, or its largest log-probability in max-product): pixel leaves (pixel-major),
+        then the class indicators; ``categorical.var`` names each one's variable."""
+        if not torch.jit.is_scripting():
+            self._check_semiring(semiring, "leaf_values")
         levels, pmiss, labels, lmiss = self.split_rows(x, missing)
-        mode = Mode.MAX if use_max else Mode.SUM
-        leaves = self.leaf(levels, pmiss, mode, self.log_params()[0])
+        leaves = self.leaf(levels, pmiss, semiring, self.log_params()[0])
         return torch.cat([leaves.reshape(x.shape[0], -1), self.class_leaves(labels, lmiss, leaves.dtype)], 1)
 
     @torch.jit.export
-    def propagate(self, leaves: Tensor, use_max: bool) -> Tensor:
-        """The root ``(batch, 1)`` (last column, as in :class:`CompiledSPN`) from :meth:`leaf_values`."""
-        mode = Mode.MAX if use_max else Mode.SUM
+    def propagate(self, leaves: Tensor, semiring: Semiring = Semiring.SUM_PRODUCT) -> Tensor:
+        """The root ``(batch, 1)`` in ``semiring`` (last column, as in :class:`CompiledSPN`) from
+        :meth:`leaf_values`; differentiable in ``leaves``."""
+        if not torch.jit.is_scripting():
+            self._check_semiring(semiring, "propagate")
         params = self.log_params()
         batch = leaves.shape[0]
         n = self.num_pixels * self.components
         pix = leaves[:, :n].reshape(batch, self.height, self.width, self.components)
-        cv, _ = self.class_values_from_leaves(pix, mode, params)
-        return self.root(cv, leaves[:, n:], mode, params[-1]).unsqueeze(1)
+        cv, _ = self.class_values_from_leaves(pix, semiring, params)
+        return self.root(cv, leaves[:, n:], semiring, params[-1]).unsqueeze(1)
 
     # ------------------------------------------------------------------ sizes
     @torch.jit.unused
