@@ -6,8 +6,14 @@ and ``recording`` (sessions written by ``deploy/record.py``).
 
 Before any learning starts, :func:`load_lane_data` refuses (with a :class:`DataError` naming
 the file or field) an empty train split, a train split holding a single action, and an empty
-test split; count fields (``n_train``, ``n_test``, ``n_valid``, ``tracks``) must be
-non-negative integers.
+test split; count fields (``n_train``, ``n_test``, ``n_valid``, ``tracks``,
+``calibration_frames``) must be non-negative integers (``calibration_tracks`` >= 1).
+
+The synthetic source also renders a *calibration set* (``data.calibration_frames`` frames spread
+over ``data.calibration_tracks`` procedural worlds, seed :data:`CALIBRATION_SEED_OFFSET` +
+``seed``): worlds used neither for training nor for test, on which the pipeline fits the
+temperature (``data.calibration_fit``, :mod:`spn_torch.lane.temperature`). It plays no part in
+early stopping, which stays on the validation split.
 """
 
 from __future__ import annotations
@@ -25,6 +31,9 @@ from spn_torch.lane.world.config import WorldConfig
 
 EMPTY_FRAMES = np.zeros((0, *INPUT_SHAPE), np.uint8)
 EMPTY_LABELS = np.zeros(0, np.int64)
+#: the calibration set's render seed is this + data.seed: far from the train/test/valid seeds
+#: (3 seed + 1 / + 2 / + 3) and from benchmark tuning sets (10_000 + seed)
+CALIBRATION_SEED_OFFSET = 1_000_000
 
 
 @dataclass
@@ -33,7 +42,9 @@ class LaneData:
 
     ``train_tracks`` ``(n_train,)`` int64 is the track each training frame was rendered on
     (``data.validation_split: tracks`` holds out whole tracks by it); None where the source
-    has no track ids (npy, pi_car, recording).
+    has no track ids (npy, pi_car, recording). ``calib_frames`` / ``calib_labels``: the
+    calibration set (held-out worlds, synthetic source only; empty elsewhere or when
+    ``data.calibration_frames`` is 0), ``calib_worlds`` the number of worlds it was drawn from.
     """
 
     source: str
@@ -45,6 +56,9 @@ class LaneData:
     valid_labels: np.ndarray = field(default_factory=lambda: EMPTY_LABELS)
     skipped: list[dict[str, str]] = field(default_factory=list)
     train_tracks: np.ndarray | None = None
+    calib_frames: np.ndarray = field(default_factory=lambda: EMPTY_FRAMES)
+    calib_labels: np.ndarray = field(default_factory=lambda: EMPTY_LABELS)
+    calib_worlds: int = 0
 
     def summary(self) -> dict[str, Any]:
         """Sizes, label counts and skipped items, for metrics.json."""
@@ -57,9 +71,12 @@ class LaneData:
             "n_train": int(len(self.train_labels)),
             "n_test": int(len(self.test_labels)),
             "n_valid": int(len(self.valid_labels)),
+            "n_calibration": int(len(self.calib_labels)),
+            "calibration_worlds": int(self.calib_worlds),
             "train_label_counts": counts(self.train_labels),
             "valid_label_counts": counts(self.valid_labels),
             "test_label_counts": counts(self.test_labels),
+            "calibration_label_counts": counts(self.calib_labels),
             "skipped_count": len(self.skipped),
             "skipped": self.skipped[:100],
         }
@@ -95,7 +112,25 @@ def _synthetic(cfg: Mapping[str, Any]) -> LaneData:
     n_valid = count_field(cfg, "n_valid", 0, allow_none=True) or 0
     valid = (make_dataset(n_valid, seed=seed * 3 + 3, n_tracks=tracks, world=world) if n_valid
              else (EMPTY_FRAMES, EMPTY_LABELS))
-    return LaneData("synthetic", *train, *test, *valid, train_tracks=np.asarray(info["track_index"], np.int64))
+    calib, worlds = calibration_set(cfg, world)
+    return LaneData("synthetic", *train, *test, *valid, train_tracks=np.asarray(info["track_index"], np.int64),
+                    calib_frames=calib[0], calib_labels=calib[1], calib_worlds=worlds)
+
+
+def calibration_set(cfg: Mapping[str, Any], world: WorldConfig,
+                    return_info: bool = False) -> tuple[tuple[np.ndarray, np.ndarray], int] | tuple[tuple, int, dict]:
+    """``((frames (N, 45, 80, 3), labels (N,)), M)``: ``data.calibration_frames`` = N frames over
+    ``data.calibration_tracks`` = M procedural worlds of ``world``, rendered with seed
+    ``CALIBRATION_SEED_OFFSET + data.seed`` (N = 0: empty, M = 0). ``return_info`` adds
+    :func:`make_dataset`'s info (the tracks)."""
+    n = count_field(cfg, "calibration_frames", 0)
+    m = count_field(cfg, "calibration_tracks", 32, minimum=1)
+    if not n:
+        empty = (EMPTY_FRAMES, EMPTY_LABELS)
+        return (empty, 0, {"tracks": []}) if return_info else (empty, 0)
+    *calib, info = make_dataset(n, seed=CALIBRATION_SEED_OFFSET + int(cfg.get("seed", 0)), n_tracks=m, world=world,
+                                return_info=True)
+    return (tuple(calib), m, info) if return_info else (tuple(calib), m)
 
 
 def _draw(frames: np.ndarray, labels: np.ndarray, n: int | None, seed: int, where: str) -> tuple[np.ndarray, np.ndarray]:

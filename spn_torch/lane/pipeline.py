@@ -29,7 +29,7 @@ from spn_torch.lane.ood import calibrate_ood
 from spn_torch.lane.policy import export_policy, update_metadata
 from spn_torch.lane.preprocess import Preprocess
 from spn_torch.lane.splits import SPLITS, with_validation
-from spn_torch.lane.temperature import calibration_metrics, fit_temperature
+from spn_torch.lane.temperature import calibration_metrics, check_calibration_fit, fit_temperature, fit_set
 from spn_torch.lane.training import (CLASS_VAR, NUM_CLASSES, ConfigError, dataclass_from, net_config,
                                      spn_test_scores, structure_config, train_baseline, train_spn, weights_config)
 from spn_torch.lane.progress import Steps, bar
@@ -122,6 +122,10 @@ def check_config(cfg: Mapping[str, Any]):
     split = cfg["data"].get("validation_split", "frames")
     if split not in SPLITS:
         raise ConfigError(f"data.validation_split = {split!r} must be one of {', '.join(SPLITS)}")
+    try:
+        check_calibration_fit(cfg["data"])
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     return aug
 
 
@@ -181,13 +185,15 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
 
     progress = bool(cfg.get("progress", False))
     steps.next(f"calibrating and evaluating on {len(data.test_labels)} test and {len(data.train_labels)} training frames")
-    # calibration: a temperature fitted on the validation split, applied inside the policy
+    # calibration: a temperature fitted on held-out frames (data.calibration_fit), applied inside the policy
     has_val = len(data.valid_labels) > 0
     test_scores = class_scores(policy, data.test_frames)
-    temperature = fit_temperature(class_scores(policy, data.valid_frames), data.valid_labels) if has_val else 1.0
+    fit_frames, fit_labels, fitted_on = fit_set(data, str(cfg["data"].get("calibration_fit", "validation")))
+    temperature = fit_temperature(class_scores(policy, fit_frames), fit_labels) if len(fit_labels) else 1.0
     policy.temperature = float(temperature)
     metrics["calibration"] = calibration_metrics(test_scores, data.test_labels, temperature)
-    metrics["calibration"]["fitted_on"] = "validation" if has_val else "none (no validation split)"
+    metrics["calibration"].update(fitted_on=fitted_on, n_fit=int(len(fit_labels)), n_calibration=int(len(data.calib_labels)),
+                                  calibration_worlds=int(data.calib_worlds))
     probs = predict(policy, data.test_frames, progress=progress)
     metrics.update(classification_metrics(probs, data.test_labels))
     metrics["train_accuracy"] = classification_metrics(predict(policy, data.train_frames, progress=progress), data.train_labels)["accuracy"]

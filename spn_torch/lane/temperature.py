@@ -1,26 +1,35 @@
-"""Temperature scaling of P(action | frame), fitted on the validation split.
+"""Temperature scaling of P(action | frame), fitted on held-out frames (never the test split).
 
 The calibrated posterior is ``softmax(z / T)`` with ``z`` the model's class scores (an SPN's
 log S(x, y), a network's logits). :func:`fit_temperature` picks the ``T`` minimizing the
-negative log-likelihood of the validation labels (a one-dimensional convex problem in log T,
+negative log-likelihood of the fit set's labels (a one-dimensional convex problem in log T,
 solved by bounded golden-section search); the policy applies it in ``policy.pt`` and
 ``policy.npz`` and records it in its metadata. :func:`calibration_metrics` reports the
 expected calibration error before and after on the test split.
+
+The fit set is chosen by ``data.calibration_fit`` (:data:`FIT_SETS`): ``calibration`` (the
+``data.calibration_frames`` rendered from held-out worlds, the synthetic default),
+``validation`` (the early-stopping split; the only choice for sources without a calibration
+set) or ``pooled`` (both). :func:`fit_temperature_ece` (a grid minimizing the binned ECE) is
+the alternative objective that benchmarks/bench_calibration.py compared; NLL is kept.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Dict
+from typing import Any, Dict, Mapping, Tuple
 
 import numpy as np
 
-from spn_torch.lane.calibration import calibration_summary
+from spn_torch.lane.calibration import calibration_summary, expected_calibration_error
 
 LOG_T_RANGE = (math.log(0.05), math.log(100.0))
+#: what ``data.calibration_fit`` may name
+FIT_SETS = ("calibration", "validation", "pooled")
 
 
-def _softmax(z: np.ndarray) -> np.ndarray:
+def softmax(z: np.ndarray) -> np.ndarray:
+    """Row-wise softmax of scores ``(n, C)``."""
     z = z - z.max(axis=1, keepdims=True)
     e = np.exp(z)
     return e / e.sum(axis=1, keepdims=True)
@@ -62,11 +71,75 @@ def fit_temperature(scores: np.ndarray, labels: np.ndarray, iterations: int = 60
     return float(math.exp((lo + hi) / 2))
 
 
+def fit_temperature_ece(scores: np.ndarray, labels: np.ndarray, bins: int = 10, grid: int = 241) -> float:
+    """The temperature on a log grid over [0.2, 20] minimizing the ``bins``-bin ECE of ``(scores (n, C), labels (n,))``.
+
+    ECE is piecewise constant in T (frames change bins), so a grid, not a line search; ties go
+    to the T closest to 1.
+    """
+    scores = np.asarray(scores, dtype=np.float64)
+    if scores.ndim != 2 or len(scores) != len(labels) or len(labels) == 0:
+        raise ValueError(f"fit_temperature_ece needs scores (n, C) and labels (n,) with n >= 1, got {scores.shape}")
+    temps = np.exp(np.linspace(math.log(0.2), math.log(20.0), grid))
+    eces = np.array([expected_calibration_error(softmax(scores / t), labels, bins) for t in temps])
+    best = np.flatnonzero(eces <= eces.min() + 1e-12)
+    return float(temps[best[np.argmin(np.abs(np.log(temps[best])))]])
+
+
+#: temperature objectives by name (benchmarks/bench_calibration.py compares them)
+FITS = {"nll": fit_temperature, "ece": fit_temperature_ece}
+
+
+def check_calibration_fit(data_cfg: Mapping[str, Any]) -> str:
+    """``data.calibration_fit`` of a ``data`` config, validated before any data is loaded: one of
+    :data:`FIT_SETS` (default ``validation``); ``calibration`` / ``pooled`` need a source with a
+    calibration set and ``data.calibration_frames`` > 0. Raises ValueError naming the field."""
+    value = data_cfg.get("calibration_fit", "validation")
+    if value not in FIT_SETS:
+        raise ValueError(f"data.calibration_fit must be one of {', '.join(FIT_SETS)}, got {value!r}")
+    if value != "validation":
+        if "calibration_frames" not in data_cfg:
+            raise ValueError(f"data.calibration_fit={value} needs a calibration set (data.calibration_frames, "
+                             f"synthetic source only; data.source={data_cfg.get('source')}); use data.calibration_fit=validation")
+        n = data_cfg.get("calibration_frames")
+        if isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n == 0:
+            raise ValueError(f"data.calibration_fit={value} but data.calibration_frames is 0: no calibration frames "
+                             "(set data.calibration_frames > 0 or data.calibration_fit=validation)")
+    return str(value)
+
+
+def fit_set(data: Any, how: str) -> Tuple[np.ndarray, np.ndarray, str]:
+    """``(frames (n, 45, 80, 3), labels (n,), fitted_on)``: the rows ``data.calibration_fit`` = ``how``
+    names, from a :class:`~spn_torch.lane.datasets.LaneData`. ``fitted_on`` is ``calibration``,
+    ``validation``, ``validation+calibration`` or ``none (...)`` when the set is empty (T = 1).
+
+    Raises:
+        ValueError: naming ``data.calibration_fit`` / ``data.calibration_frames`` when the set
+            asked for is empty (``calibration`` or ``pooled`` without calibration frames).
+    """
+    if how not in FIT_SETS:
+        raise ValueError(f"data.calibration_fit must be one of {', '.join(FIT_SETS)}, got {how!r}")
+    n_cal, n_val = len(data.calib_labels), len(data.valid_labels)
+    if how in ("calibration", "pooled") and n_cal == 0:
+        raise ValueError(f"data.calibration_fit={how} but data.calibration_frames is 0: no calibration frames "
+                         "(set data.calibration_frames > 0 or data.calibration_fit=validation)")
+    if how == "calibration":
+        return data.calib_frames, data.calib_labels, "calibration"
+    if how == "pooled" and n_val:
+        return (np.concatenate([data.valid_frames, data.calib_frames]),
+                np.concatenate([data.valid_labels, data.calib_labels]), "validation+calibration")
+    if how == "pooled":
+        return data.calib_frames, data.calib_labels, "calibration"
+    if n_val == 0:
+        return data.valid_frames, data.valid_labels, "none (no validation split)"
+    return data.valid_frames, data.valid_labels, "validation"
+
+
 def calibration_metrics(test_scores: np.ndarray, test_labels: np.ndarray, temperature: float,
                         bins: int = 10) -> Dict[str, float]:
     """ECE, mean confidence, accuracy and NLL on the test split before (``*_raw``) and after the temperature."""
-    raw = calibration_summary(_softmax(np.asarray(test_scores, dtype=np.float64)), test_labels, bins)
-    cal = calibration_summary(_softmax(np.asarray(test_scores, dtype=np.float64) / temperature), test_labels, bins)
+    raw = calibration_summary(softmax(np.asarray(test_scores, dtype=np.float64)), test_labels, bins)
+    cal = calibration_summary(softmax(np.asarray(test_scores, dtype=np.float64) / temperature), test_labels, bins)
     out = {"temperature": float(temperature)}
     out.update({f"{k}_raw": v for k, v in raw.items() if k != "accuracy"})
     out.update({k: v for k, v in cal.items() if k != "accuracy"})

@@ -1,0 +1,166 @@
+"""Choosing the calibration set and the temperature objective without the test split (issue #11).
+
+    python benchmarks/bench_calibration.py --seeds 0 1 2 --out /tmp/calib_bench
+
+Per seed: trains the default policy (``python train.py`` with the closed loop off and no
+calibration set, so the network is the one the default keeps: early stopping on the frame
+validation split is untouched by calibration), then scores (uncalibrated log P(y | frame)):
+
+* the validation split and the test split of that run;
+* a calibration pool of ``--pool-tracks`` held-out worlds rendered the way
+  ``data.calibration_frames`` renders them (seed ``CALIBRATION_SEED_OFFSET + seed``);
+* a tuning set of ``--tune-n`` frames from ``--tune-tracks`` other worlds (seed 10_000 + seed).
+
+Candidates (number of calibration worlds M and frames N taken from the pool, fit set
+validation / calibration / pooled, objective NLL or ECE, ECE bins) are scored on the tuning
+set only; the test figures are printed for the record, after the choice. Scores are cached in
+``--out`` (``scores_seed{S}.npz``), so a rerun only recomputes the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+TUNE_SEED_OFFSET = 10_000
+
+
+def compose(overrides: list[str]) -> dict:
+    from hydra import compose as hydra_compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "configs"), version_base=None):
+        cfg = hydra_compose(config_name="config", overrides=overrides)
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def scores_for_seed(seed: int, out: Path, pool_tracks: int, pool_n: int, tune_n: int, tune_tracks: int) -> dict:
+    """Uncalibrated class scores of seed ``seed``'s default policy on every set (cached)."""
+    path = out / f"scores_seed{seed}.npz"
+    if path.exists():
+        return dict(np.load(path))
+    import torch
+
+    from spn_torch.lane import pipeline
+    from spn_torch.lane.datasets import CALIBRATION_SEED_OFFSET
+    from spn_torch.lane.world.config import WorldConfig
+    from spn_torch.lane.world.dataset import make_dataset
+
+    cfg = compose([f"seed={seed}", "progress=false", "tensorboard=false", "closed_loop.enabled=false",
+                   "latency_repeats=5", "data.calibration_frames=0"])
+    captured = {}
+    load = pipeline.load_lane_data
+
+    def capture(dcfg):
+        captured["data"] = load(dcfg)
+        return captured["data"]
+
+    pipeline.load_lane_data = capture  # the run's own splits, without rendering them twice
+    t0 = time.perf_counter()
+    metrics = pipeline.run(cfg, out / f"run_seed{seed}")
+    pipeline.load_lane_data = load
+    print(f"seed {seed}: trained in {time.perf_counter() - t0:.0f} s, test acc {metrics['accuracy']:.3f}", flush=True)
+    policy = torch.jit.load(str(out / f"run_seed{seed}" / "policy.pt"))
+    temp = float(metrics["calibration"]["temperature"])
+
+    def score(frames: np.ndarray) -> np.ndarray:  # T * log_softmax(z / T) = z - const per row
+        with torch.inference_mode():
+            outs = [temp * policy.log_posterior(torch.from_numpy(np.ascontiguousarray(frames[i:i + 256]))).double().numpy()
+                    for i in range(0, len(frames), 256)]
+        return np.concatenate(outs)
+
+    data = captured["data"]
+    from spn_torch.lane.splits import with_validation
+    data = with_validation(data, float(cfg["data"]["validation_fraction"]), seed, cfg["data"]["validation_split"])
+    world = WorldConfig.from_mapping(cfg["data"]["world"], where="data.world")
+    t0 = time.perf_counter()
+    pf, pl, info = make_dataset(pool_n, seed=CALIBRATION_SEED_OFFSET + seed, n_tracks=pool_tracks, world=world,
+                                return_info=True)
+    tf, tl = make_dataset(tune_n, seed=TUNE_SEED_OFFSET + seed, n_tracks=tune_tracks, world=world)
+    print(f"seed {seed}: rendered pool + tuning set in {time.perf_counter() - t0:.0f} s", flush=True)
+    res = {"valid_s": score(data.valid_frames), "valid_y": data.valid_labels,
+           "test_s": score(data.test_frames), "test_y": data.test_labels,
+           "pool_s": score(pf), "pool_y": pl, "pool_track": np.asarray(info["track_index"]),
+           "tune_s": score(tf), "tune_y": tl}
+    np.savez(path, **res)
+    return res
+
+
+def candidates(pool_tracks: int, pool_n: int) -> list[dict]:
+    """Fit on validation; or on all pool frames of the first M worlds, or N of the 64 worlds' frames."""
+    out = [{"fit": "validation", "M": 0, "N": 0, "objective": o} for o in ("nll", "ece")]
+    sizes = [(m, None) for m in (8, 16, 32, 64) if m <= pool_tracks] + [(pool_tracks, n) for n in (150, 300)]
+    for m, n in sizes:
+        for fit in ("calibration", "pooled"):
+            for o in ("nll", "ece"):
+                out.append({"fit": fit, "M": m, "N": n, "objective": o})
+    return out
+
+
+def fit_rows(sc: dict, cand: dict, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rows a candidate fits on: validation, the first M pool worlds (N frames), or both."""
+    parts = []
+    if cand["fit"] in ("validation", "pooled"):
+        parts.append((sc["valid_s"], sc["valid_y"]))
+    if cand["fit"] in ("calibration", "pooled"):
+        idx = np.flatnonzero(sc["pool_track"] < cand["M"])
+        idx = np.random.default_rng(seed).permutation(idx)[: cand["N"] or len(idx)]
+        parts.append((sc["pool_s"][idx], sc["pool_y"][idx]))
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def main() -> int:
+    from spn_torch.lane.calibration import calibration_summary
+    from spn_torch.lane.temperature import FITS, softmax
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
+    ap.add_argument("--out", default="/tmp/calib_bench")
+    ap.add_argument("--pool-tracks", type=int, default=64)
+    ap.add_argument("--pool-n", type=int, default=640)
+    ap.add_argument("--tune-n", type=int, default=1000)
+    ap.add_argument("--tune-tracks", type=int, default=32)
+    ap.add_argument("--bins", type=int, default=10)
+    ap.add_argument("--only-cache", action="store_true", help="train and score, print no table")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scores = {s: scores_for_seed(s, out, args.pool_tracks, args.pool_n, args.tune_n, args.tune_tracks) for s in args.seeds}
+    if args.only_cache:
+        return 0
+    rows = []
+    for cand in candidates(args.pool_tracks, args.pool_n):
+        per = []
+        for s, sc in scores.items():
+            x, y = fit_rows(sc, cand, s)
+            t = FITS[cand["objective"]](x, y)
+            tune = calibration_summary(softmax(sc["tune_s"] / t), sc["tune_y"], args.bins)
+            test = calibration_summary(softmax(sc["test_s"] / t), sc["test_y"], args.bins)
+            per.append((t, tune, test))
+        rows.append({**cand, "n_fit": int(len(fit_rows(sc, cand, s)[1])), "T": [p[0] for p in per],
+                     "tune_ece": [p[1]["ece"] for p in per],
+                     "tune_gap": [p[1]["mean_confidence"] - p[1]["accuracy"] for p in per],
+                     "tune_nll": [p[1]["nll"] for p in per],
+                     "test_ece": [p[2]["ece"] for p in per],
+                     "test_gap": [p[2]["mean_confidence"] - p[2]["accuracy"] for p in per]})
+    print(f"seeds {args.seeds}; tuning set {args.tune_n} frames / {args.tune_tracks} worlds per seed; ECE {args.bins} bins")
+    print("| fit on | M worlds | N frames | objective | T per seed | tuning ECE (mean, max) | tuning conf-acc (mean, max abs) | tuning NLL |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in sorted(rows, key=lambda r: np.mean(r["tune_ece"])):
+        print(f"| {r['fit']} | {r['M'] or '-'} | {r['n_fit'] if r['M'] else '-'} | {r['objective']} | {'/'.join(f'{t:.2f}' for t in r['T'])} | "
+              f"{np.mean(r['tune_ece']):.3f}, {np.max(r['tune_ece']):.3f} | {np.mean(r['tune_gap']):+.3f}, "
+              f"{np.max(np.abs(r['tune_gap'])):.3f} | {np.mean(r['tune_nll']):.3f} |")
+    (out / "candidates.json").write_text(json.dumps(rows, indent=1))
+    print("\ntest figures of every candidate (for the record, not for choosing): candidates.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
