@@ -32,6 +32,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 TUNE_SEED_OFFSET = 10_000
 
 
+def _objectives() -> dict:
+    from spn_torch.lane.temperature import fit_temperature, fit_temperature_ece
+
+    out = {"nll": fit_temperature}
+    for b in (5, 10, 15):  # ECE fitted with b bins (always measured with --bins)
+        out[f"ece{b}"] = lambda x, y, b=b: fit_temperature_ece(x, y, bins=b)
+    return out
+
+
+OBJECTIVES = ("nll", "ece5", "ece10", "ece15")
+
+
 def compose(overrides: list[str]) -> dict:
     from hydra import compose as hydra_compose, initialize_config_dir
     from omegaconf import OmegaConf
@@ -95,11 +107,11 @@ def scores_for_seed(seed: int, out: Path, pool_tracks: int, pool_n: int, tune_n:
 
 def candidates(pool_tracks: int, pool_n: int) -> list[dict]:
     """Fit on validation; or on all pool frames of the first M worlds, or N of the 64 worlds' frames."""
-    out = [{"fit": "validation", "M": 0, "N": 0, "objective": o} for o in ("nll", "ece")]
+    out = [{"fit": "validation", "M": 0, "N": 0, "objective": o} for o in OBJECTIVES]
     sizes = [(m, None) for m in (8, 16, 32, 64) if m <= pool_tracks] + [(pool_tracks, n) for n in (150, 300)]
     for m, n in sizes:
         for fit in ("calibration", "pooled"):
-            for o in ("nll", "ece"):
+            for o in OBJECTIVES:
                 out.append({"fit": fit, "M": m, "N": n, "objective": o})
     return out
 
@@ -118,7 +130,9 @@ def fit_rows(sc: dict, cand: dict, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 def main() -> int:
     from spn_torch.lane.calibration import calibration_summary
-    from spn_torch.lane.temperature import FITS, softmax
+    from spn_torch.lane.temperature import softmax
+
+    fits = _objectives()
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
@@ -140,7 +154,7 @@ def main() -> int:
         per = []
         for s, sc in scores.items():
             x, y = fit_rows(sc, cand, s)
-            t = FITS[cand["objective"]](x, y)
+            t = fits[cand["objective"]](x, y)
             tune = calibration_summary(softmax(sc["tune_s"] / t), sc["tune_y"], args.bins)
             test = calibration_summary(softmax(sc["test_s"] / t), sc["test_y"], args.bins)
             per.append((t, tune, test))
@@ -157,6 +171,20 @@ def main() -> int:
         print(f"| {r['fit']} | {r['M'] or '-'} | {r['n_fit'] if r['M'] else '-'} | {r['objective']} | {'/'.join(f'{t:.2f}' for t in r['T'])} | "
               f"{np.mean(r['tune_ece']):.3f}, {np.max(r['tune_ece']):.3f} | {np.mean(r['tune_gap']):+.3f}, "
               f"{np.max(np.abs(r['tune_gap'])):.3f} | {np.mean(r['tune_nll']):.3f} |")
+    oracle = []
+    for s, sc in scores.items():  # a bound, not a candidate: T fitted (NLL) on the tuning set itself
+        t = fits["nll"](sc["tune_s"], sc["tune_y"])
+        oracle.append((t, calibration_summary(softmax(sc["tune_s"] / t), sc["tune_y"], args.bins)))
+    print(f"| (bound: T fitted on the tuning set itself) | | | nll | {'/'.join(f'{t:.2f}' for t, _ in oracle)} | "
+          f"{np.mean([o['ece'] for _, o in oracle]):.3f}, {np.max([o['ece'] for _, o in oracle]):.3f} | "
+          f"{np.mean([o['mean_confidence'] - o['accuracy'] for _, o in oracle]):+.3f}, "
+          f"{np.max([abs(o['mean_confidence'] - o['accuracy']) for _, o in oracle]):.3f} | "
+          f"{np.mean([o['nll'] for _, o in oracle]):.3f} |")
+    print("\ntest split (after choosing; never used to choose): ECE mean/max, conf-acc mean, per seed ECE")
+    for r in sorted(rows, key=lambda r: np.mean(r["tune_ece"]))[:12] + [r for r in rows if r["fit"] == "validation"]:
+        print(f"  {r['fit']:<11} M={r['M']:<3} n={r['n_fit']:<4} {r['objective']:<6} test ECE {np.mean(r['test_ece']):.3f} "
+              f"(max {np.max(r['test_ece']):.3f}), conf-acc {np.mean(r['test_gap']):+.3f}; "
+              f"{'/'.join(f'{e:.3f}' for e in r['test_ece'])}")
     (out / "candidates.json").write_text(json.dumps(rows, indent=1))
     print("\ntest figures of every candidate (for the record, not for choosing): candidates.json")
     return 0

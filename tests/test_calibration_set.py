@@ -17,6 +17,8 @@ from spn_torch.lane.world.dataset import make_dataset
 
 from test_pipeline import TINY_CONV, compose_cfg
 
+TINY_CONV = [o for o in TINY_CONV if not o.startswith("data.calibration_")]  # this file sets them
+
 
 def test_calibration_worlds_are_disjoint_from_train_and_test_worlds():
     seed, world = 2, WorldConfig()

@@ -22,6 +22,7 @@ from spn_torch.lane.reports import collect_runs, write_sweep_tables
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["structure=learnspn", "weights=s", "data.n_train=60", "data.n_test=20", "data.tracks=3", "augment=none",
+        "data.calibration_frames=20", "data.calibration_tracks=2",
         "latency_repeats=2", "tensorboard=false"]
 HAVE_SUBMITIT = importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is not None
 

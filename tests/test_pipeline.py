@@ -29,12 +29,12 @@ def compose_cfg(overrides: list[str]) -> dict:
 
 
 TINY = [
-    "data.n_train=150", "data.n_test=60", "data.tracks=3", "preprocess=binarize", "structure=learnspn",
+    "data.n_train=150", "data.n_test=60", "data.tracks=3", "data.calibration_frames=20", "data.calibration_tracks=2", "preprocess=binarize", "structure=learnspn",
     "weights=hd", "structure.min_instances=60", "weights.epochs=2", "progress=false", "latency_repeats=5",
     "augment=none", "closed_loop.tracks=[square]", "closed_loop.heldout_kinds=[polygon]", "closed_loop.distance_m=0.4",
 ]
 TINY_CONV = [
-    "data.n_train=120", "data.n_test=40", "data.tracks=3", "structure.components=2", "structure.channels=[2,2,2,3]",
+    "data.n_train=120", "data.n_test=40", "data.tracks=3", "data.calibration_frames=20", "data.calibration_tracks=2", "structure.components=2", "structure.channels=[2,2,2,3]",
     "weights.epochs=2", "augment.copies=1", "progress=false", "latency_repeats=5", "tensorboard=false",
     "closed_loop.enabled=false",
 ]
@@ -96,7 +96,7 @@ def test_tiny_run_writes_metrics_and_policy(tiny_run) -> None:
     assert per_class.sum() == 150
     assert saved["data"]["valid_label_counts"] == [int(round(0.2 * c)) for c in per_class]
     assert saved["validation_accuracy"] is not None and saved["weight_history"]["val_acc"][0] == saved["weight_history"]["val_acc"][0]
-    assert saved["calibration"]["fitted_on"] == "validation" and saved["calibration"]["temperature"] > 0
+    assert saved["calibration"]["fitted_on"] == "calibration" and saved["calibration"]["n_fit"] == 20 and saved["calibration"]["temperature"] > 0
     assert (run_dir / "policy.pt").is_file() and (run_dir / "policy.npz").is_file()
     assert (run_dir / "structure.json").is_file()
     closed = saved["closed_loop"]  # the exported policy driven on a paper and a held-out track at pi3 latency

@@ -176,7 +176,7 @@ def test_drive_without_camera_says_how_to_replay(tmp_path) -> None:
 def trained_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
     out = tmp_path_factory.mktemp("run") / "spn"
     cmd = [sys.executable, "train.py", "preprocess=binarize", "structure=learnspn", "weights=s", "data.n_train=90", "data.n_test=30",
-           "data.tracks=3", "structure.min_instances=45", "latency_repeats=5", f"hydra.run.dir={out}"]
+           "data.tracks=3", "data.calibration_frames=20", "data.calibration_tracks=2", "structure.min_instances=45", "latency_repeats=5", f"hydra.run.dir={out}"]
     res = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     return out, res

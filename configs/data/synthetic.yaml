@@ -14,9 +14,10 @@ validation_fraction: 0.2   # share of the training frames (frames) or tracks (tr
 validation_split: frames   # frames: stratified frames; tracks: whole training tracks held out (like the test split),
                            # which drove held-out worlds worse over 3 seeds (docs/benchmarks.md, "Validation split and driving")
 tracks: 8           # procedural tracks per split
-calibration_frames: 0      # frames rendered from held-out worlds (not train/test) to fit the temperature on (0: none)
-calibration_tracks: 32     # worlds (procedural tracks) the calibration frames are spread over
-calibration_fit: validation  # the temperature's fit set: calibration | validation | pooled (validation + calibration)
+calibration_frames: 160    # frames rendered from held-out worlds (neither train nor test) to fit the temperature on (0: none)
+calibration_tracks: 16     # worlds (procedural tracks) they are spread over; chosen on a tuning set of other worlds
+calibration_fit: calibration  # the temperature's fit set: calibration | validation | pooled (both); not early stopping
+                              # (docs/pipeline.md "Calibration", docs/benchmarks.md "Calibration on held-out worlds")
 seed: ${seed}
 world:
   # tracks (drawn per track)

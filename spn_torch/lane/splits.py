@@ -2,9 +2,10 @@
 
 Every model of a run (SPN, DFN, CNN) gets the same split: it is drawn before augmentation, from
 the labels (and track ids) only, so ``data.validation_split``, ``data.validation_fraction`` and
-the seed fix it. Validation frames serve early stopping, the calibration temperature,
-hyperparameter choice and the out-of-distribution threshold; the test split is never used for
-any of them.
+the seed fix it. Validation frames serve early stopping, hyperparameter choice, the
+out-of-distribution threshold and, with ``data.calibration_fit=validation``, the calibration
+temperature (the synthetic default fits it on a calibration set of held-out worlds instead,
+:func:`spn_torch.lane.datasets.calibration_set`); the test split is never used for any of them.
 
 Two kinds (``data.validation_split``):
 
