@@ -23,18 +23,17 @@ TINY_CONV = [o for o in TINY_CONV if not o.startswith("data.calibration_")]  # t
 def test_calibration_worlds_are_disjoint_from_train_and_test_worlds():
     seed, world = 2, WorldConfig()
     cfg = {"source": "synthetic", "seed": seed, "calibration_frames": 16, "calibration_tracks": 4}
-    (frames, labels), worlds, info = calibration_set(cfg, world, return_info=True)
-    assert frames.shape == (16, 45, 80, 3) and labels.shape == (16,) and worlds == 4 and len(info["tracks"]) == 4
+    frames, labels, tracks = calibration_set(cfg, world)
+    assert frames.shape == (16, 45, 80, 3) and labels.shape == (16,) and len(tracks) == 4
     *train, train_info = make_dataset(12, seed=seed * 3 + 1, n_tracks=3, world=world, return_info=True)  # datasets' seeds
     *test, test_info = make_dataset(12, seed=seed * 3 + 2, n_tracks=3, world=world, return_info=True)
-    for cal in info["tracks"]:
+    for cal in tracks:
         for other in train_info["tracks"] + test_info["tracks"]:
             same = cal.centerline.shape == other.centerline.shape and np.allclose(cal.centerline, other.centerline)
             assert not same
     seen = {f.tobytes() for f in np.concatenate([train[0], test[0]])}
     assert not any(f.tobytes() in seen for f in frames)
-    again, _ = calibration_set(cfg, world)
-    assert np.array_equal(again[0], frames)  # deterministic for the seed
+    assert np.array_equal(calibration_set(cfg, world)[0], frames)  # deterministic for the seed
     assert CALIBRATION_SEED_OFFSET + seed not in {seed * 3 + k for k in (1, 2, 3)}
 
 
@@ -97,7 +96,7 @@ def test_temperature_is_fitted_on_the_calibration_frames_and_early_stopping_is_u
     assert cal["calibration_worlds"] == 3 and metrics["data"]["n_calibration"] == 30
     # refit the temperature on the same calibration frames from the exported policy's own scores
     cfg = compose_cfg(TINY_CONV + extra)
-    (frames, labels), _ = calibration_set(cfg["data"], WorldConfig.from_mapping(cfg["data"]["world"], where="data.world"))
+    frames, labels, _ = calibration_set(cfg["data"], WorldConfig.from_mapping(cfg["data"]["world"], where="data.world"))
     policy = torch.jit.load(str(tmp_path / "cal" / "policy.pt"))
     with torch.inference_mode():
         scores = cal["temperature"] * policy.log_posterior(torch.from_numpy(frames)).double().numpy()

@@ -112,25 +112,23 @@ def _synthetic(cfg: Mapping[str, Any]) -> LaneData:
     n_valid = count_field(cfg, "n_valid", 0, allow_none=True) or 0
     valid = (make_dataset(n_valid, seed=seed * 3 + 3, n_tracks=tracks, world=world) if n_valid
              else (EMPTY_FRAMES, EMPTY_LABELS))
-    calib, worlds = calibration_set(cfg, world)
+    calib_frames, calib_labels, calib_tracks = calibration_set(cfg, world)
     return LaneData("synthetic", *train, *test, *valid, train_tracks=np.asarray(info["track_index"], np.int64),
-                    calib_frames=calib[0], calib_labels=calib[1], calib_worlds=worlds)
+                    calib_frames=calib_frames, calib_labels=calib_labels, calib_worlds=len(calib_tracks))
 
 
-def calibration_set(cfg: Mapping[str, Any], world: WorldConfig,
-                    return_info: bool = False) -> tuple[tuple[np.ndarray, np.ndarray], int] | tuple[tuple, int, dict]:
-    """``((frames (N, 45, 80, 3), labels (N,)), M)``: ``data.calibration_frames`` = N frames over
-    ``data.calibration_tracks`` = M procedural worlds of ``world``, rendered with seed
-    ``CALIBRATION_SEED_OFFSET + data.seed`` (N = 0: empty, M = 0). ``return_info`` adds
-    :func:`make_dataset`'s info (the tracks)."""
+def calibration_set(cfg: Mapping[str, Any], world: WorldConfig) -> tuple[np.ndarray, np.ndarray, list]:
+    """``(frames (N, 45, 80, 3) uint8, labels (N,) int64, tracks)``: ``data.calibration_frames`` = N
+    frames over the M = ``data.calibration_tracks`` procedural worlds ``tracks`` drawn from
+    ``world``, rendered with seed ``CALIBRATION_SEED_OFFSET + data.seed`` (N = 0: empty, no tracks)."""
     n = count_field(cfg, "calibration_frames", 0)
     m = count_field(cfg, "calibration_tracks", 32, minimum=1)
     if not n:
-        empty = (EMPTY_FRAMES, EMPTY_LABELS)
-        return (empty, 0, {"tracks": []}) if return_info else (empty, 0)
-    *calib, info = make_dataset(n, seed=CALIBRATION_SEED_OFFSET + int(cfg.get("seed", 0)), n_tracks=m, world=world,
-                                return_info=True)
-    return (tuple(calib), m, info) if return_info else (tuple(calib), m)
+        return EMPTY_FRAMES, EMPTY_LABELS, []
+    frames, labels, info = make_dataset(n, seed=CALIBRATION_SEED_OFFSET + int(cfg.get("seed", 0)), n_tracks=m,
+                                        world=world, return_info=True)
+    assert frames.shape == (n, *INPUT_SHAPE) and labels.shape == (n,), (frames.shape, labels.shape)
+    return frames, labels, list(info["tracks"])
 
 
 def _draw(frames: np.ndarray, labels: np.ndarray, n: int | None, seed: int, where: str) -> tuple[np.ndarray, np.ndarray]:
