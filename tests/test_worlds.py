@@ -58,7 +58,8 @@ CONTEXT = {
     "expert_lookahead_m": {"rollout_prob": 1.0},  # moves the rollouts; its labels: test_rollout_poses...
 }
 TRACK_FIELDS = [k for k, s in FIELDS.items() if s.per == "track"]
-DRAWN_TRACK_FIELDS = TRACK_FIELDS + ["crossing_focus", "crossing_focus_m"]  # act on procedural crossing tracks only
+# act on procedural (crossing) tracks only
+DRAWN_TRACK_FIELDS = TRACK_FIELDS + ["crossing_focus", "crossing_focus_m", "crossing_tracks"]
 
 
 def _ends(name: str) -> tuple:
@@ -77,6 +78,8 @@ def _ends(name: str) -> tuple:
         hi = 180.0  # 360 is 0 again
     if name == "crossing_angle_deg":
         lo, hi = 60.0, 120.0  # narrower crossings bring the branches' lanes together for longer
+    if name == "crossing_tracks":
+        hi = 1  # _frames draws one track
     return lo, hi
 
 
@@ -259,3 +262,18 @@ def test_rollout_prob_zero_keeps_the_earlier_draws():
     b, rb = world_poses(track, 200, np.random.default_rng(3), WorldConfig.from_mapping(
         {"rollout_prob": 0.0, "rollout_length_m": 9.0, "rollout_perturb_prob": 1.0}))
     assert np.array_equal(a, b) and np.array_equal(ra, rb)
+
+
+def test_crossing_tracks_fixes_how_many_tracks_cross():
+    """``crossing_tracks: k`` makes exactly the first k of a split's tracks crossing tracks
+    whatever track_kinds says; more than the split holds is an error naming the field."""
+    for k in (0, 1, 2):
+        *_, info = make_dataset(4, seed=7, n_tracks=3, world={"crossing_tracks": k}, return_info=True)
+        names = [t.name for t in info["tracks"]]
+        assert names[:k] == ["crossing"] * k and "crossing" not in names[k:], names
+        for t in info["tracks"][:k]:
+            assert len(crossing_points(t)) == 1
+    with pytest.raises(WorldConfigError, match=r"crossing_tracks.*only 2 tracks"):
+        make_dataset(2, seed=7, n_tracks=2, world={"crossing_tracks": 3})
+    with pytest.raises(WorldConfigError, match=r"data\.world\.crossing_tracks: expected a whole number"):
+        WorldConfig.from_mapping({"crossing_tracks": 0.5}, where="data.world")

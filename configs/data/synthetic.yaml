@@ -25,6 +25,7 @@ world:
   sharp_corner_prob: 0.5
   corner_radius_m: [0.3, 0.6]
   crossing_angle_deg: [60, 120]   # crossing tracks: angle between the two driving directions
+  crossing_tracks: 0              # this many of each split's `tracks` are crossing tracks, the others drawn from track_kinds
   # markings (per frame)
   tape_prob: 0
   paper_value: [170, 250]

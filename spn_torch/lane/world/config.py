@@ -47,8 +47,8 @@ def _range(default: tuple[float, float], bounds: tuple[float, float], per: str, 
     return dataclasses.field(default=default, metadata={"spec": Spec("range", meaning, per, bounds, integer=integer)})
 
 
-def _number(default: float, bounds: tuple[float, float], per: str, meaning: str) -> Any:
-    return dataclasses.field(default=default, metadata={"spec": Spec("number", meaning, per, bounds)})
+def _number(default: float, bounds: tuple[float, float], per: str, meaning: str, integer: bool = False) -> Any:
+    return dataclasses.field(default=default, metadata={"spec": Spec("number", meaning, per, bounds, integer=integer)})
 
 
 def _weights(default: tuple[tuple[str, float], ...], per: str, meaning: str) -> Any:
@@ -81,6 +81,9 @@ class WorldConfig:
     crossing_angle_deg: tuple[float, float] = _range(
         (60.0, 120.0), (30.0, 150.0), "track", "angle between the two driving directions where a crossing track crosses itself (degrees; "
         "90: right angles, as the paper's figure eight)")
+    crossing_tracks: int = _number(
+        0, (0, 100), "split", "how many of each split's procedural tracks are crossing tracks (figure eights), "
+        "whatever track_kinds says; the rest are drawn from track_kinds (at most data.tracks)", integer=True)
     # ----- markings -----------------------------------------------------------------
     tape_prob: float = _number(
         0.0, (0.0, 1.0), "frame", "share of frames whose markings are coloured tape instead of white paper")
@@ -240,9 +243,11 @@ def _check(key: str, value: Any, spec: Spec, where: str) -> Any:
         return tuple((k, weights.get(k, 0.0)) for k in spec.choices)
     if spec.shape == "number":
         v = _number_value(value, name)
+        if spec.integer and not v.is_integer():
+            raise WorldConfigError(f"{name}: expected a whole number, got {value!r}")
         if not lo <= v <= hi:
             raise WorldConfigError(f"{name}: {v:g} is outside the allowed range {lo:g}..{hi:g}")
-        return v
+        return int(v) if spec.integer else v
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         value = (value, value)
     try:

@@ -9,7 +9,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from spn_torch.lane.world.camera import Camera
-from spn_torch.lane.world.config import WorldConfig
+from spn_torch.lane.world.config import WorldConfig, WorldConfigError
 from spn_torch.lane.world.constants import IMAGE_HEIGHT, IMAGE_WIDTH
 from spn_torch.lane.world.expert import expert_actions
 from spn_torch.lane.world.renderer import Renderer
@@ -34,7 +34,8 @@ def make_dataset(
 
     ``world`` (a :class:`WorldConfig` or its mapping, e.g. the ``data.world`` config group;
     default ``WorldConfig()``) is the distribution: frames are spread over ``track`` (one or
-    several) or ``n_tracks`` procedural tracks drawn from it, poses (normal and recovery) from
+    several) or ``n_tracks`` procedural tracks drawn from it (the first ``world.crossing_tracks`` of
+    them crossing tracks), poses (normal and recovery) from
     :func:`world_poses`, labels from :func:`expert_actions`, one appearance per frame from
     :func:`sample_appearance` (with ``overrides`` replacing fields). ``heading_std`` (rad)
     overrides ``world.heading_std_deg``; ``lookahead`` (m; None: ``world.expert_lookahead_m``) and
@@ -47,7 +48,11 @@ def make_dataset(
     camera = camera or Camera()
     rng = np.random.default_rng(seed)
     if track is None:
-        tracks = [sample_track(rng, w) for _ in range(n_tracks)]
+        if w.crossing_tracks > n_tracks:
+            raise WorldConfigError(f"world.crossing_tracks: {w.crossing_tracks} crossing tracks asked for, but a split "
+                                   f"has only {n_tracks} tracks (data.tracks)")
+        # the first crossing_tracks tracks are figure eights, the others drawn from track_kinds
+        tracks = [sample_track(rng, w, "crossing" if i < w.crossing_tracks else None) for i in range(n_tracks)]
     elif isinstance(track, Track):
         tracks = [track]
     else:

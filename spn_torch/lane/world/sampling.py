@@ -44,10 +44,10 @@ def paper_bgr(value: float, blue_ratio: float) -> tuple[float, float, float]:
     return (b, (b + r) / 2, r)
 
 
-def sample_track(rng: np.random.Generator, world: WorldConfig | None = None) -> Track:
-    """One procedural track: kind, lane and band widths, marking and corners drawn from ``world``."""
+def sample_track(rng: np.random.Generator, world: WorldConfig | None = None, kind: str | None = None) -> Track:
+    """One procedural track: kind (unless given), lane and band widths, marking and corners drawn from ``world``."""
     w = world or DEFAULT_WORLD
-    kind = _pick(w.track_kinds, rng)
+    kind = _pick(w.track_kinds, rng) if kind is None else kind
     lane = _uniform(w.lane_width_m, rng)
     centre = rng.random() < w.centre_line_prob
     if centre:
