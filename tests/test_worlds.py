@@ -96,9 +96,14 @@ def small_track() -> Track:
         {"straight": 0.3}, {"arc": 0.45, "angle": 180}, {"straight": 0.3}, {"arc": 0.45, "angle": 180}]})
 
 
+# the main job's world differs from the library default (make_dataset's) only here: one crossing
+# track per split (docs/data.md, "Crossings"); a single-track make_dataset call draws no figure eight
+MAIN_JOB_WORLD = {"crossing_tracks": 1, "crossing_focus": 0.5}
+
+
 def test_synthetic_config_holds_the_defaults():
     cfg = OmegaConf.load(REPO / "configs" / "data" / "synthetic.yaml")
-    assert WorldConfig.from_mapping(cfg.world, where="data.world") == DEFAULT
+    assert WorldConfig.from_mapping(cfg.world, where="data.world") == dataclasses.replace(DEFAULT, **MAIN_JOB_WORLD)
     assert set(cfg.world) == set(FIELDS)
 
 

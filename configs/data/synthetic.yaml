@@ -17,7 +17,7 @@ tracks: 8           # procedural tracks per split
 seed: ${seed}
 world:
   # tracks (drawn per track)
-  track_kinds: {smooth: 1, blocks: 2, polygon: 1, wavy: 1, crossing: 0}   # crossing: 2 with crossing_focus 0.5 fixes the crossing, costs square/mountain (docs/benchmarks.md, Crossings)
+  track_kinds: {smooth: 1, blocks: 2, polygon: 1, wavy: 1, crossing: 0}   # crossings come from crossing_tracks below (docs/benchmarks.md, Crossings / Default world)
   lane_width_m: [0.25, 0.42]
   band_width_m: [0.08, 0.16]      # log-uniform
   centre_line_prob: 0
@@ -25,7 +25,8 @@ world:
   sharp_corner_prob: 0.5
   corner_radius_m: [0.3, 0.6]
   crossing_angle_deg: [60, 120]   # crossing tracks: angle between the two driving directions
-  crossing_tracks: 0              # this many of each split's `tracks` are crossing tracks, the others drawn from track_kinds
+  crossing_tracks: 1              # this many of each split's `tracks` are crossing tracks, the others drawn from track_kinds
+                                  # (library default 0; 1 drove tuning crossings and corners better over seeds 0-2: docs/benchmarks.md, 'Default world')
   # markings (per frame)
   tape_prob: 0
   paper_value: [170, 250]
@@ -68,7 +69,7 @@ world:
   recovery_prob: 0.2
   recovery_offset_frac: [0.5, 1]
   recovery_heading_deg: 45
-  crossing_focus: 0         # crossing tracks: share of normal poses near a crossing
+  crossing_focus: 0.5       # crossing tracks: share of normal poses near a crossing (library default 0)
   crossing_focus_m: 1.0
   # rollout poses: states of perturbed expert rollouts at the decision rate (corners, overshoots)
   rollout_prob: 0.5
