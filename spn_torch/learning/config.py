@@ -34,6 +34,8 @@ OPTIMIZERS = ("sgd", "adam")
 SOFT_METHODS = ("g", "d")
 HARD_METHODS = ("hg", "hd")
 DISCRIMINATIVE_METHODS = ("d", "hd")
+EM_OBJECTIVES = ("joint", "conditional")
+CLASS_SCORES = ("sum", "max")
 
 
 def parse_method(name: str) -> str:
@@ -69,6 +71,15 @@ class WeightLearningConfig:
         em_step: hard EM's step size eta (tensorized networks): 1 replaces every distribution by
             its normalized counts + smoothing once per epoch (batch EM); eta < 1 is stepwise EM,
             after every mini-batch p <- (1 - eta) p + eta (batch counts + smoothing, normalized).
+        em_objective: what hard EM (tensorized networks) ascends: "joint" (log M(x, y), the MPE
+            counts with the label observed) or "conditional" (discriminative hard EM: extended
+            Baum-Welch updates from the counts with the label observed minus those with the
+            label unobserved, after every mini-batch, :mod:`spn_torch.learning.ebw`; early
+            stopping then follows the validation CLL).
+        em_ebw: the EBW constant E of ``em_objective="conditional"`` (> 0; larger: smaller steps).
+        em_warmup: epochs of joint hard EM before the conditional updates start (0: none).
+        em_class_scores: the class scores an ``em``-trained tensorized network classifies with:
+            "sum" (log P(x, y)) or "max" (the max-product values, as ``hd``/``hg``).
         min_weight: floor every weight is clamped to before renormalizing (keeps w > 0).
         tol: stop when the training objective changes by less than this between epochs (0: never).
         patience: stop after this many epochs without a better validation objective and restore
@@ -109,6 +120,10 @@ class WeightLearningConfig:
     renormalize: bool = True
     smoothing: float = 1.0
     em_step: float = 1.0
+    em_objective: str = "joint"
+    em_ebw: float = 2.0
+    em_warmup: int = 0
+    em_class_scores: str = "sum"
     min_weight: float = 1e-6
     tol: float = 0.0
     patience: int = 0
@@ -136,6 +151,13 @@ class WeightLearningConfig:
         _check(is_finite_number(self.l2) and self.l2 >= 0, "l2", self.l2, "a finite number >= 0")
         _check(is_finite_number(self.smoothing) and self.smoothing >= 0, "smoothing", self.smoothing, "a finite number >= 0")
         _check(is_finite_number(self.em_step) and 0 < self.em_step <= 1, "em_step", self.em_step, "in (0, 1]")
+        _check(self.em_objective in EM_OBJECTIVES, "em_objective", self.em_objective, f"one of {EM_OBJECTIVES}")
+        _check(is_finite_number(self.em_ebw) and self.em_ebw > 0, "em_ebw", self.em_ebw, "a finite number > 0")
+        _check(is_int(self.em_warmup) and self.em_warmup >= 0, "em_warmup", self.em_warmup, "an integer >= 0")
+        _check(self.em_class_scores in CLASS_SCORES, "em_class_scores", self.em_class_scores, f"one of {CLASS_SCORES}")
+        _check(self.method == "em" or (self.em_objective == "joint" and self.em_warmup == 0 and self.em_class_scores == "sum"),
+               "em_objective", self.em_objective, f"'joint' (with em_warmup 0, em_class_scores 'sum') for method {self.method!r}: "
+               "the em_* fields belong to method 'em'")
         _check(is_finite_number(self.min_weight) and 0 < self.min_weight < 1, "min_weight", self.min_weight, "in (0, 1)")
         _check(is_finite_number(self.tol) and self.tol >= 0, "tol", self.tol, "a finite number >= 0")
         _check(is_int(self.patience) and self.patience >= 0, "patience", self.patience, "an integer >= 0")
@@ -155,7 +177,7 @@ class WeightLearningConfig:
     @property
     def discriminative(self) -> bool:
         """True for the methods whose objective is the conditional log-likelihood."""
-        return self.method in DISCRIMINATIVE_METHODS
+        return self.method in DISCRIMINATIVE_METHODS or (self.method == "em" and self.em_objective == "conditional")
 
     @classmethod
     def from_dict(cls, data: Any) -> "WeightLearningConfig":

@@ -61,6 +61,10 @@ class HardEM:
         if config.em_step != 1:
             raise ValueError(f"weight learning field 'em_step' = {config.em_step!r}: stepwise hard EM is implemented "
                              "for tensorized networks (structure=convspn) only; use em_step=1")
+        if config.em_objective != "joint" or config.em_class_scores != "sum":
+            raise ValueError(f"weight learning field 'em_objective' = {config.em_objective!r} / 'em_class_scores' = "
+                             f"{config.em_class_scores!r}: conditional hard EM and max-product class scores are "
+                             "implemented for tensorized networks (structure=convspn) only; use the defaults")
         self.model, self.cfg = model, config
         self.spn = model.net
         self.counts: Optional[List[Tensor]] = None

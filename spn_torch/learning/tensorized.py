@@ -33,6 +33,7 @@ from torch import Tensor
 
 from spn_torch.layers.modes import Mode
 from spn_torch.learning.config import WeightLearningConfig
+from spn_torch.learning.ebw import ebw_update
 from spn_torch.learning.evaluate import labels_of
 from spn_torch.learning.protocols import WeightLearner
 from spn_torch.tensorized.network import TensorizedSPN
@@ -168,19 +169,41 @@ class TensorizedHardEM:
     """Hard EM over every parameter: MPE counts per mini-batch (:meth:`step`), M-step in :meth:`end_epoch`
     (``em_step`` = 1) or after every mini-batch, mixed in with step size ``em_step`` (< 1, stepwise EM).
 
-    With ``learn_leaves=False`` the leaf tables keep their values.
+    ``em_objective="conditional"`` (after ``em_warmup`` joint epochs): after every mini-batch an
+    extended Baum-Welch update (:func:`~spn_torch.learning.ebw.ebw_update`, constant ``em_ebw``)
+    from the counts with the label observed minus those with the label unobserved, mixed in
+    with ``em_step``. ``em_class_scores="max"`` makes the network classify by its max-product
+    class scores. With ``learn_leaves=False`` the leaf tables keep their values.
     """
 
     def __init__(self, model: TensorizedModel, config: WeightLearningConfig) -> None:
         self.model, self.cfg = model, config
         self.counts: Optional[List[Tensor]] = None
+        self.epoch = 0
+        model.net.max_classes = config.em_class_scores == "max"
+
+    @property
+    def conditional(self) -> bool:
+        """True once the conditional (EBW) updates are on."""
+        return self.cfg.em_objective == "conditional" and self.epoch >= self.cfg.em_warmup
+
+    def _targets(self) -> List[Tuple[torch.nn.Parameter, int]]:
+        """The logits of every distribution in :meth:`TensorizedSPN.mpe_counts` order and their normalized axis."""
+        net = self.model.net
+        return ([(net.leaf.logits, 2)] + [(stage.sum.logits, -1) for stage in net.stages] + [(net.root.logits, 0)])
 
     @torch.no_grad()
     def step(self, batch: Data) -> Optional[float]:
         levels, y = batch
         net = self.model.net
         rows = torch.cat([levels.reshape(levels.shape[0], -1), y.unsqueeze(1)], 1)
-        c = net.mpe_counts(rows, torch.zeros_like(rows, dtype=torch.bool))
+        observed = torch.zeros_like(rows, dtype=torch.bool)
+        c = net.mpe_counts(rows, observed)
+        if self.conditional:
+            unlabelled = observed.clone()
+            unlabelled[:, net.class_var] = True
+            self._ebw_step(c, net.mpe_counts(rows, unlabelled))
+            return None
         self.counts = c if self.counts is None else [a + b for a, b in zip(self.counts, c)]
         if self.cfg.em_step < 1:
             self._m_step(self.cfg.em_step)
@@ -190,16 +213,26 @@ class TensorizedHardEM:
     def end_epoch(self) -> None:
         """Batch EM (``em_step`` = 1): every distribution becomes (counts + smoothing) normalized."""
         self._m_step(1.0)
+        self.epoch += 1
+
+    def _ebw_step(self, num: List[Tensor], den: List[Tensor]) -> None:
+        """p <- (1 - em_step) p + em_step EBW(p; num, den), per distribution."""
+        eta = self.cfg.em_step
+        for i, ((param, axis), n, d) in enumerate(zip(self._targets(), num, den)):
+            if i == 0 and not self.cfg.learn_leaves:
+                continue
+            old = param - torch.logsumexp(param, dim=axis, keepdim=True)
+            fresh = ebw_update(old, n, d, axis, self.cfg.em_ebw)
+            if eta < 1:
+                fresh = torch.logaddexp(old + math.log1p(-eta), fresh + math.log(eta))
+            param.copy_(fresh)
 
     def _m_step(self, eta: float) -> None:
         """p <- (1 - eta) p + eta (counts + smoothing) / sum, per distribution; resets the counts."""
         if self.counts is None:
             return
-        net = self.model.net
         s = self.cfg.smoothing
-        targets = [net.leaf.logits] + [stage.sum.logits for stage in net.stages] + [net.root.logits]
-        axes = [2] + [-1] * len(net.stages) + [0]
-        for i, (param, c, axis) in enumerate(zip(targets, self.counts, axes)):
+        for i, ((param, axis), c) in enumerate(zip(self._targets(), self.counts)):
             if i == 0 and not self.cfg.learn_leaves:
                 continue
             total = c + s
