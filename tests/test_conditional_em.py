@@ -113,3 +113,10 @@ def test_bad_conditional_em_values_name_the_field(field, value):
 def test_em_fields_belong_to_method_em():
     with pytest.raises(ValueError, match="em_objective"):
         WeightLearningConfig(method="d", em_objective="conditional")
+
+
+def test_ebw_update_survives_probabilities_that_underflow_in_float32():
+    log_p = torch.log_softmax(torch.tensor([[0.0, -200.0, -5.0]]), dim=1)  # exp(-200) is 0 in float32
+    fresh = ebw_update(log_p, torch.tensor([[0.0, 0.0, 4.0]]), torch.tensor([[1.0, 3.0, 0.0]]), axis=1, e=1.0, floor=1e-6)
+    assert fresh.dtype == torch.float32 and bool(torch.isfinite(fresh).all())
+    assert torch.allclose(fresh.exp().sum(1), torch.ones(1)) and float(fresh.exp().min()) >= 0.9e-6

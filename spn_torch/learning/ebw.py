@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 
-def ebw_update(log_p: Tensor, num: Tensor, den: Tensor, axis: int, e: float) -> Tensor:
+def ebw_update(log_p: Tensor, num: Tensor, den: Tensor, axis: int, e: float, floor: float = 1e-30) -> Tensor:
     """EBW-updated log-probabilities, the shape of ``log_p``, normalized along ``axis``.
 
     Args:
@@ -30,18 +30,22 @@ def ebw_update(log_p: Tensor, num: Tensor, den: Tensor, axis: int, e: float) -> 
         den: denominator counts, the shape of ``log_p`` (label unobserved).
         axis: the axis the distributions are normalized over.
         e: the EBW constant E > 0 (larger: smaller steps).
+        floor: every updated probability is at least this before the final renormalization.
+
+    Computed in float64 (a probability that underflows in float32 would make ``D_min`` infinite).
     """
     assert num.shape == log_p.shape and den.shape == log_p.shape, "counts must have the parameter's shape"
     assert e > 0, "the EBW constant E must be > 0"
-    p = log_p.exp().to(num.dtype)
+    p = log_p.double().exp().clamp_min(1e-300)
+    num, den = num.double(), den.double()
     diff = num - den
-    d_min = (-diff / p.clamp_min(1e-300)).amax(dim=axis, keepdim=True).clamp_min(0.0)
+    d_min = (-diff / p).amax(dim=axis, keepdim=True).clamp_min(0.0)
     occupancy = torch.maximum(num.sum(dim=axis, keepdim=True), den.sum(dim=axis, keepdim=True))
     d = torch.maximum(2.0 * d_min, e * occupancy)
     unreached = d <= 0  # no tree used this distribution: it keeps its values
     d = torch.where(unreached, torch.ones_like(d), d)
     fresh = (diff + d * p) / (diff.sum(dim=axis, keepdim=True) + d)
     fresh = torch.where(unreached, p, fresh)
-    fresh = fresh.clamp_min(1e-300)
+    fresh = fresh.clamp_min(floor)
     fresh = fresh / fresh.sum(dim=axis, keepdim=True)
     return torch.log(fresh).to(log_p.dtype)

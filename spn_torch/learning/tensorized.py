@@ -222,7 +222,7 @@ class TensorizedHardEM:
             if i == 0 and not self.cfg.learn_leaves:
                 continue
             old = param - torch.logsumexp(param, dim=axis, keepdim=True)
-            fresh = ebw_update(old, n, d, axis, self.cfg.em_ebw)
+            fresh = ebw_update(old, n, d, axis, self.cfg.em_ebw, self.cfg.min_weight)
             if eta < 1:
                 fresh = torch.logaddexp(old + math.log1p(-eta), fresh + math.log(eta))
             param.copy_(fresh)
