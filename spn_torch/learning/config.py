@@ -77,7 +77,8 @@ class WeightLearningConfig:
             label unobserved, after every mini-batch, :mod:`spn_torch.learning.ebw`; early
             stopping then follows the validation CLL).
         em_ebw: the EBW constant E of ``em_objective="conditional"`` (> 0; larger: smaller steps).
-        em_warmup: epochs of joint hard EM before the conditional updates start (0: none).
+        em_warmup: epochs of joint hard EM before the conditional updates start (0: none); these
+            are batch EM (one M-step per epoch), ``em_step`` damps the conditional updates only.
         em_class_scores: the class scores an ``em``-trained tensorized network classifies with:
             "sum" (log P(x, y)) or "max" (the max-product values, as ``hd``/``hg``).
         min_weight: floor every weight is clamped to before renormalizing (keeps w > 0).

@@ -172,7 +172,7 @@ class TensorizedHardEM:
     ``em_objective="conditional"`` (after ``em_warmup`` joint epochs): after every mini-batch an
     extended Baum-Welch update (:func:`~spn_torch.learning.ebw.ebw_update`, constant ``em_ebw``)
     from the counts with the label observed minus those with the label unobserved, mixed in
-    with ``em_step``. ``em_class_scores="max"`` makes the network classify by its max-product
+    with ``em_step`` (the warm-up epochs are then batch EM). ``em_class_scores="max"`` makes the network classify by its max-product
     class scores. With ``learn_leaves=False`` the leaf tables keep their values.
     """
 
@@ -205,7 +205,7 @@ class TensorizedHardEM:
             self._ebw_step(c, net.mpe_counts(rows, unlabelled))
             return None
         self.counts = c if self.counts is None else [a + b for a, b in zip(self.counts, c)]
-        if self.cfg.em_step < 1:
+        if self.cfg.em_step < 1 and self.cfg.em_objective == "joint":  # the warm-up of conditional EM is batch EM
             self._m_step(self.cfg.em_step)
         return None
 
