@@ -89,7 +89,7 @@ def toy_fit(objective: str) -> float:
     net = build_convspn(cfg_net, height=2, width=4, num_values=3, num_classes=3, seed=0, dtype=torch.float64)
     cfg = WeightLearningConfig(method="em", em_objective=objective, em_class_scores="max", learn_leaves=True,
                                epochs=15, batch_size=50, seed=0)
-    assert cfg.discriminative == (objective == "conditional")
+    assert cfg.discriminative == (objective != "joint")
     net, hist = train_weights(net, rows, 8, 3, cfg)
     for p, axis in zip(net.log_params(), [2, -1, -1, 0]):
         assert torch.allclose(p.exp().sum(axis), torch.ones((), dtype=torch.float64))

@@ -34,7 +34,7 @@ OPTIMIZERS = ("sgd", "adam")
 SOFT_METHODS = ("g", "d")
 HARD_METHODS = ("hg", "hd")
 DISCRIMINATIVE_METHODS = ("d", "hd")
-EM_OBJECTIVES = ("joint", "conditional")
+EM_OBJECTIVES = ("joint", "conditional", "conditional_soft")
 CLASS_SCORES = ("sum", "max")
 
 
@@ -75,7 +75,8 @@ class WeightLearningConfig:
             counts with the label observed) or "conditional" (discriminative hard EM: extended
             Baum-Welch updates from the counts with the label observed minus those with the
             label unobserved, after every mini-batch, :mod:`spn_torch.learning.ebw`; early
-            stopping then follows the validation CLL).
+            stopping then follows the validation CLL) or "conditional_soft" (the same with
+            denominator counts of every class's MPE tree weighted by the max-product posterior).
         em_ebw: the EBW constant E of ``em_objective="conditional"`` (> 0; larger: smaller steps).
         em_warmup: epochs of joint hard EM before the conditional updates start (0: none); these
             are batch EM (one M-step per epoch), ``em_step`` damps the conditional updates only.
@@ -178,7 +179,7 @@ class WeightLearningConfig:
     @property
     def discriminative(self) -> bool:
         """True for the methods whose objective is the conditional log-likelihood."""
-        return self.method in DISCRIMINATIVE_METHODS or (self.method == "em" and self.em_objective == "conditional")
+        return self.method in DISCRIMINATIVE_METHODS or (self.method == "em" and self.em_objective != "joint")
 
     @classmethod
     def from_dict(cls, data: Any) -> "WeightLearningConfig":

@@ -185,7 +185,7 @@ class TensorizedHardEM:
     @property
     def conditional(self) -> bool:
         """True once the conditional (EBW) updates are on."""
-        return self.cfg.em_objective == "conditional" and self.epoch >= self.cfg.em_warmup
+        return self.cfg.em_objective != "joint" and self.epoch >= self.cfg.em_warmup
 
     def _targets(self) -> List[Tuple[torch.nn.Parameter, int]]:
         """The logits of every distribution in :meth:`TensorizedSPN.mpe_counts` order and their normalized axis."""
@@ -200,9 +200,7 @@ class TensorizedHardEM:
         observed = torch.zeros_like(rows, dtype=torch.bool)
         c = net.mpe_counts(rows, observed)
         if self.conditional:
-            unlabelled = observed.clone()
-            unlabelled[:, net.class_var] = True
-            self._ebw_step(c, net.mpe_counts(rows, unlabelled))
+            self._ebw_step(c, self._denominator(rows, observed))
             return None
         self.counts = c if self.counts is None else [a + b for a, b in zip(self.counts, c)]
         if self.cfg.em_step < 1 and self.cfg.em_objective == "joint":  # the warm-up of conditional EM is batch EM
@@ -214,6 +212,26 @@ class TensorizedHardEM:
         """Batch EM (``em_step`` = 1): every distribution becomes (counts + smoothing) normalized."""
         self._m_step(1.0)
         self.epoch += 1
+
+    def _denominator(self, rows: Tensor, observed: Tensor) -> List[Tensor]:
+        """Denominator counts of ``rows`` ``(batch, num_vars)``: ``conditional``: the MPE trees with the
+        label unobserved; ``conditional_soft``: every class's MPE tree weighted by the max-product
+        class posterior softmax_c log M(x, c) (the hard counterpart of log sum_c M(x, c), as ``hd``)."""
+        net = self.model.net
+        if self.cfg.em_objective == "conditional":
+            unlabelled = observed.clone()
+            unlabelled[:, net.class_var] = True
+            return net.mpe_counts(rows, unlabelled)
+        levels = rows[:, : net.num_pixels].reshape(-1, net.height, net.width)
+        post = torch.softmax(self.model.joint(levels, Mode.MAX), dim=1)  # (batch, C)
+        total: Optional[List[Tensor]] = None
+        for c in range(net.num_classes):  # C passes over the batch (C = 3), not a loop over rows or nodes
+            as_c = rows.clone()
+            as_c[:, net.class_var] = c
+            part = net.mpe_counts(as_c, observed, post[:, c])
+            total = part if total is None else [a + b for a, b in zip(total, part)]
+        assert total is not None
+        return total
 
     def _ebw_step(self, num: List[Tensor], den: List[Tensor]) -> None:
         """p <- (1 - em_step) p + em_step EBW(p; num, den), per distribution."""
