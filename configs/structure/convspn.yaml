@@ -19,3 +19,4 @@ weights:
   hd: {optimizer: adam, lr: 0.03, epochs: 8, batch_size: 50, patience: 3, learn_leaves: true, monitor_rows: 500}
   hg: {optimizer: adam, lr: 0.03, epochs: 8, batch_size: 50, patience: 3, learn_leaves: true, monitor_rows: 500}
   em: {epochs: 8, batch_size: 500, smoothing: 1.0, patience: 3, learn_leaves: true, monitor_rows: 500}
+  cem: {epochs: 8, batch_size: 50, smoothing: 1.0, patience: 3, learn_leaves: true, monitor_rows: 500, em_objective: conditional_soft, em_ebw: 2.0, em_warmup: 2, em_class_scores: max}

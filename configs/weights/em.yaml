@@ -11,7 +11,7 @@ em_step: ${oc.select:structure.weights.em.em_step,1.0}   # 1: batch EM (M-step p
 max_seconds: ${oc.select:structure.weights.em.max_seconds,0.0}   # wall-clock budget of weight learning, s (0: none); keeps the best validation parameters
 epoch_rows: ${oc.select:structure.weights.em.epoch_rows,0}   # training rows per epoch, from a running shuffled order (0: all)
 val_rows: ${oc.select:structure.weights.em.val_rows,0}   # validation rows (fixed random subset) the per-epoch selection uses (0: all)
-em_objective: ${oc.select:structure.weights.em.em_objective,joint}   # joint: log M(x, y); conditional: discriminative hard EM (EBW updates per mini-batch, label observed minus unobserved counts)
+em_objective: ${oc.select:structure.weights.em.em_objective,joint}   # joint: log M(x, y); conditional / conditional_soft: discriminative hard EM (EBW updates per mini-batch; denominator: MPE trees with the label unobserved / every class tree weighted by the max-product posterior)
 em_ebw: ${oc.select:structure.weights.em.em_ebw,2.0}   # EBW constant E of em_objective=conditional (> 0; larger: smaller steps)
 em_warmup: ${oc.select:structure.weights.em.em_warmup,0}   # epochs of joint hard EM before the conditional updates
 em_class_scores: ${oc.select:structure.weights.em.em_class_scores,sum}   # sum: classify by log P(x, y); max: by the max-product class scores (as hd)
