@@ -101,6 +101,7 @@ def test_conditional_hard_em_learns_what_the_joint_counts_miss():
     # measured once: joint 0.77, conditional 1.0 (seed 0, E = 2); the assertion leaves margin
     joint, cond = toy_fit("joint"), toy_fit("conditional")
     assert cond > 0.9 and cond > joint + 0.1
+    assert toy_fit("conditional_soft") > joint + 0.1  # measured once: 1.0
 
 
 @pytest.mark.parametrize("field,value", [("em_objective", "mmi"), ("em_ebw", 0.0), ("em_ebw", math.inf),
