@@ -31,7 +31,6 @@ def test_ebw_update_keeps_every_distribution_normalized_and_positive():
         assert torch.allclose(p.sum(1), torch.ones(50, 4, dtype=torch.float64))
         assert torch.allclose(fresh[2], log_p[2])
         # an entry at most halves per update (D >= 2 D_min)
-        assert bool((p >= 0.5 * log_p.exp() * (1 - 1e-9)).all() | (num - den >= 0).all(1, keepdim=True).logical_not().any())
         assert bool(((p >= 0.5 * log_p.exp() - 1e-12) | (num >= den)).all())
 
 
