@@ -33,6 +33,15 @@ def expert_actions(
         s, _, tangent = track.project(poses[:, :2], heading=poses[:, 2])
     else:
         s, _, tangent = track.project_near(poses[:, :2], s_near, heading=poses[:, 2])
+    return projected_actions(track, poses, s, tangent, lookahead, deadband)
+
+
+def projected_actions(track: Track, poses: np.ndarray, s: np.ndarray, tangent: np.ndarray,
+                      lookahead: float = 0.25, deadband: float = 0.2) -> np.ndarray:
+    """:func:`expert_actions` of poses ``(n, 3)`` already projected onto the centreline: arc
+    lengths ``s`` ``(n,)`` and the tangent headings ``tangent`` ``(n,)`` there (what
+    :meth:`Track.project_near` returns), for a caller that has just projected them."""
+    assert poses.shape == (len(s), 3) and tangent.shape == s.shape, (poses.shape, s.shape, tangent.shape)
     direction = np.where(np.cos(poses[:, 2] - tangent) >= 0, 1.0, -1.0)
     target, _ = track.point_at(s + direction * lookahead)
     delta = target - poses[:, :2]

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from spn_torch.lane.world.expert import expert_actions
+from spn_torch.lane.world.expert import projected_actions
 from spn_torch.lane.world.track import Track
 
 
@@ -60,12 +60,15 @@ def rollout_poses(
         s_cur = track.project(starts[:, :2], heading=starts[:, 2])[0]
     else:
         s_cur = np.asarray(start_s, dtype=np.float64).reshape(r)
+    # the expert's projection of the current poses: the lane tracker's projection at the end of
+    # each step serves the next decision (the same stretch of centreline, projected once)
+    s_proj, _, tangent = track.project_near(pose[:, :2], s_cur, heading=pose[:, 2])
     states = np.empty((steps, r, 3))
     arc = np.empty((steps, r))
     valid = np.zeros((steps, r), bool)
     for k in range(steps):  # time steps of a sequential rollout; rollouts run vectorized
         states[k], valid[k], arc[k] = pose, alive, s_cur
-        action = expert_actions(track, pose, lookahead=lookahead, deadband=deadband, s_near=s_cur)
+        action = projected_actions(track, pose, s_proj, tangent, lookahead=lookahead, deadband=deadband)
         start = (hold <= 0) & (rng.random(r) < perturb_prob)
         forced = np.where(start, rng.integers(0, 3, r), forced)
         hold = np.where(start, rng.uniform(perturb_s[0], perturb_s[1], r), hold)
@@ -78,7 +81,8 @@ def rollout_poses(
         dx = np.where(turning, rad * (np.sin(h2) - np.sin(pose[:, 2])), v * frame_period * np.cos(pose[:, 2]))
         dy = np.where(turning, -rad * (np.cos(h2) - np.cos(pose[:, 2])), v * frame_period * np.sin(pose[:, 2]))
         pose = np.stack([pose[:, 0] + dx, pose[:, 1] + dy, (h2 + math.pi) % (2 * math.pi) - math.pi], 1)
-        s_cur, d, _ = track.project_near(pose[:, :2], s_cur, heading=pose[:, 2])
+        s_cur, d, tangent = track.project_near(pose[:, :2], s_cur, heading=pose[:, 2])
+        s_proj = s_cur
         alive &= np.abs(d) <= reach
     pick = rng.integers(0, int(valid.sum()), n)
     flat = states[valid][pick]
