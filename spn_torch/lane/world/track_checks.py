@@ -20,31 +20,36 @@ class TrackError(ValueError):
     """A track that cannot be driven or read; the message names the source and the field."""
 
 
-def segment_crossings(pts: np.ndarray, chunk: int = 256) -> np.ndarray:
+def segment_crossings(pts: np.ndarray, chunk: int = 512) -> np.ndarray:
     """Crossings of a closed polyline ``(n, 2)``: ``(k, 2)`` int pairs ``i < j`` of segments
     ``pts[i] -> pts[i+1]`` and ``pts[j] -> pts[j+1]`` that meet (neighbours, which share an end
     point, excluded). Each segment is taken half-open, without its end point, so a crossing
-    through a shared vertex counts once."""
+    through a shared vertex counts once. Pairs whose bounding boxes (grown by 1 um, more than
+    the parameter tolerance moves an end) are apart are skipped before the exact test."""
     assert pts.ndim == 2 and pts.shape[1] == 2, pts.shape
     a, b = pts, np.roll(pts, -1, axis=0)
     n = len(pts)
+    lo_xy, hi_xy = np.minimum(a, b) - 1e-6, np.maximum(a, b) + 1e-6  # (n, 2) segment boxes
     found = []
-    for lo in range(0, n, chunk):  # blocks of rows keep the (rows, n) arrays small
+    for lo in range(0, n, chunk):  # blocks of rows keep the (rows, n) masks small
         i = np.arange(lo, min(n, lo + chunk))
-        p, r = a[i, None], (b - a)[i, None]  # (m, 1, 2)
-        q, s = a[None], (b - a)[None]  # (1, n, 2)
-        denom = r[..., 0] * s[..., 1] - r[..., 1] * s[..., 0]  # (m, n)
+        near = ((lo_xy[i, None, 0] <= hi_xy[None, :, 0]) & (lo_xy[None, :, 0] <= hi_xy[i, None, 0])
+                & (lo_xy[i, None, 1] <= hi_xy[None, :, 1]) & (lo_xy[None, :, 1] <= hi_xy[i, None, 1]))
+        near &= np.arange(n)[None] > i[:, None] + 1  # j > i, neighbours excluded (the wrap pair below)
+        ii, jj = np.nonzero(near)
+        ii = i[ii]
+        keep = (jj - ii) < n - 1
+        ii, jj = ii[keep], jj[keep]
+        p, r = a[ii], b[ii] - a[ii]  # (c, 2)
+        q, s = a[jj], b[jj] - a[jj]
+        denom = r[:, 0] * s[:, 1] - r[:, 1] * s[:, 0]
         qp = q - p
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = (qp[..., 0] * s[..., 1] - qp[..., 1] * s[..., 0]) / denom
-            u = (qp[..., 0] * r[..., 1] - qp[..., 1] * r[..., 0]) / denom
+            t = (qp[:, 0] * s[:, 1] - qp[:, 1] * s[:, 0]) / denom
+            u = (qp[:, 0] * r[:, 1] - qp[:, 1] * r[:, 0]) / denom
         e = 1e-9  # parameter tolerance: a crossing through a vertex shows up as t or u just below 0
         hit = (np.abs(denom) > 1e-12) & (t >= -e) & (t < 1 - e) & (u >= -e) & (u < 1 - e)
-        j = np.arange(n)[None]
-        gap = np.abs(i[:, None] - j)
-        hit &= (j > i[:, None]) & (gap > 1) & (gap < n - 1)
-        ii, jj = np.nonzero(hit)
-        found.append(np.stack([i[ii], jj], 1))
+        found.append(np.stack([ii[hit], jj[hit]], 1))
     return np.concatenate(found) if found else np.zeros((0, 2), np.int64)
 
 
