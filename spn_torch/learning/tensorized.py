@@ -31,11 +31,11 @@ from typing import Dict, Iterable, Iterator, List, Optional, Tuple
 import torch
 from torch import Tensor
 
-from spn_torch.semiring import Semiring
 from spn_torch.learning.config import WeightLearningConfig
 from spn_torch.learning.ebw import ebw_update
 from spn_torch.learning.evaluate import labels_of
 from spn_torch.learning.protocols import WeightLearner
+from spn_torch.semiring import Semiring
 from spn_torch.tensorized.network import TensorizedSPN
 
 EVAL_BATCH: int = 500
