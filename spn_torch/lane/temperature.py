@@ -90,6 +90,12 @@ def fit_temperature_ece(scores: np.ndarray, labels: np.ndarray, bins: int = 10, 
 FITS = {"nll": fit_temperature, "ece": fit_temperature_ece}
 
 
+def _no_calibration_frames(how: str) -> ValueError:
+    """The error for ``data.calibration_fit`` = ``how`` (calibration / pooled) without calibration frames."""
+    return ValueError(f"data.calibration_fit={how} but data.calibration_frames is 0: no calibration frames "
+                      "(set data.calibration_frames > 0 or data.calibration_fit=validation)")
+
+
 def check_calibration_fit(data_cfg: Mapping[str, Any]) -> str:
     """``data.calibration_fit`` of a ``data`` config, validated before any data is loaded: one of
     :data:`FIT_SETS` (default ``validation``); ``calibration`` / ``pooled`` need a source with a
@@ -103,8 +109,7 @@ def check_calibration_fit(data_cfg: Mapping[str, Any]) -> str:
                              f"synthetic source only; data.source={data_cfg.get('source')}); use data.calibration_fit=validation")
         n = data_cfg.get("calibration_frames")
         if isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n == 0:
-            raise ValueError(f"data.calibration_fit={value} but data.calibration_frames is 0: no calibration frames "
-                             "(set data.calibration_frames > 0 or data.calibration_fit=validation)")
+            raise _no_calibration_frames(value)
     return str(value)
 
 
@@ -121,8 +126,7 @@ def fit_set(data: Any, how: str) -> Tuple[np.ndarray, np.ndarray, str]:
         raise ValueError(f"data.calibration_fit must be one of {', '.join(FIT_SETS)}, got {how!r}")
     n_cal, n_val = len(data.calib_labels), len(data.valid_labels)
     if how in ("calibration", "pooled") and n_cal == 0:
-        raise ValueError(f"data.calibration_fit={how} but data.calibration_frames is 0: no calibration frames "
-                         "(set data.calibration_frames > 0 or data.calibration_fit=validation)")
+        raise _no_calibration_frames(how)
     if how == "calibration":
         return data.calib_frames, data.calib_labels, "calibration"
     if how == "pooled" and n_val:
