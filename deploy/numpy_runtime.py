@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deploy.numpy_frame_stats import NumpyAppearance
 from deploy.numpy_preprocess import num_levels, parse_method, preprocess
 from deploy.numpy_tensorized import TENSORIZED_SCHEMA, NumpyTensorizedSPN
 from deploy.spec import PolicyFormatError, check_metadata
@@ -378,13 +379,23 @@ class NumpyPolicy:
                 )
             self.spn.plan(self.class_var)
         self.num_levels = num_levels(self.method)
+        # the appearance model (a factor of log P(frame)); files without it: log P(pixels) alone
+        self.appearance = NumpyAppearance(arrays, source) if "appearance_version" in arrays else None
 
     def predict(self, frames: np.ndarray) -> np.ndarray:
         """Class posterior ``(batch, num_classes)`` for uint8 BGR frames ``(batch, 45, 80, 3)``."""
-        return self.predict_with_evidence(frames)[0]
+        return self._posterior_and_pixel_evidence(frames)[0]
 
     def predict_with_evidence(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Class posterior ``(batch, num_classes)`` and log P(frame) ``(batch,)`` (class summed out)."""
+        """Class posterior ``(batch, num_classes)`` and log P(frame) ``(batch,)`` (class summed out;
+        the pixel network's log P(pixels) plus the appearance model's log-density, when the file has one)."""
+        probs, evidence = self._posterior_and_pixel_evidence(frames)
+        if self.appearance is not None:
+            evidence = evidence + self.appearance(frames)
+        return probs, evidence
+
+    def _posterior_and_pixel_evidence(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Class posterior ``(batch, num_classes)`` and the pixel network's log P(pixels) ``(batch,)``."""
         pixels = preprocess(frames, self.method, self.legacy_gray)
         scores = None
         if isinstance(self.spn, NumpyTensorizedSPN):

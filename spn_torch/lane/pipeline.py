@@ -25,6 +25,7 @@ from spn_torch.lane.baselines import NETS
 from spn_torch.lane.closed_loop import closed_loop_metrics
 from spn_torch.lane.dagger import dagger_metrics
 from spn_torch.lane.datasets import load_lane_data
+from spn_torch.lane.frame_stats import fit_frame_appearance
 from spn_torch.lane.ood import calibrate_ood
 from spn_torch.lane.policy import export_policy, update_metadata
 from spn_torch.lane.preprocess import Preprocess
@@ -180,6 +181,12 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
         policy, save_structure = train_spn(cfg, levels, labels, pre, writer, metrics)
         save_structure(run_dir / "structure.json")
         metrics.update(spn_test_scores(policy.spn, preprocess_frames(pre, data.test_frames), data.test_labels))
+        # the appearance factor of log P(frame): what the preprocessing drops (docs/probabilistic.md)
+        t0 = time.perf_counter()
+        policy.appearance = fit_frame_appearance(train_frames)
+        metrics["appearance"] = {**policy.appearance.describe(), "fit_frames": int(len(train_frames)),
+                                 "seconds": time.perf_counter() - t0}
+        update_metadata(policy, appearance=policy.appearance.describe())
     else:
         policy = train_baseline(cfg, (train_frames, train_labels), (data.valid_frames, data.valid_labels), pre, metrics)
 

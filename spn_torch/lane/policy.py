@@ -23,6 +23,7 @@ from deploy import spec
 from deploy.spec import NUM_PIXELS
 from deploy.spec import SCHEMA as POLICY_SCHEMA
 from spn_torch.export import spn_arrays
+from spn_torch.lane.frame_stats import FrameAppearance
 from spn_torch.lane.preprocess import Preprocess
 from spn_torch.semiring import Semiring
 from spn_torch.tensorized.export import tensorized_arrays
@@ -69,9 +70,15 @@ class SPNPolicy(nn.Module):
         temperature: the calibration temperature T: probabilities are
             ``softmax(log S(x, y) / T)`` (1: the SPN's own posterior). ``log_evidence`` is not
             affected.
+        appearance: a density over the raw frame's appearance
+            (:class:`~spn_torch.lane.frame_stats.FrameAppearance`), a factor of the frame model
+            beside the pixel network: ``log_evidence`` is ``log P(pixels) + log p(appearance)``.
+            It does not depend on the action, so the class probabilities do not see it. None:
+            no appearance model (``log_evidence`` is the pixel network's alone).
     """
 
-    def __init__(self, preprocess: Preprocess, spn: nn.Module, metadata: Dict[str, Any], temperature: float = 1.0) -> None:
+    def __init__(self, preprocess: Preprocess, spn: nn.Module, metadata: Dict[str, Any], temperature: float = 1.0,
+                 appearance: FrameAppearance | None = None) -> None:
         super().__init__()
         assert spn.num_vars == NUM_PIXELS + 1, f"SPN has {spn.num_vars} variables, expected {NUM_PIXELS + 1}"
         _check_temperature(temperature)
@@ -81,6 +88,7 @@ class SPNPolicy(nn.Module):
         self.num_classes: int = len(ACTIONS)
         self.temperature: float = float(temperature)
         self.metadata: str = json.dumps(metadata)
+        self.appearance = appearance if appearance is not None else FrameAppearance()
 
     def _rows(self, frames: Tensor) -> Tensor:
         levels = self.preprocess(frames)
@@ -94,6 +102,12 @@ class SPNPolicy(nn.Module):
         """``(class scores (batch, 3), log P(frame) (batch,))``; for an SPN the scores are the joint."""
         joint = self._joint(frames)
         return joint, torch.logsumexp(joint, dim=1)
+
+    def _with_appearance(self, log_pixels: Tensor, frames: Tensor) -> Tensor:
+        """log P(pixels) ``(batch,)`` plus the appearance log-density, summed in float64, in the dtype of ``log_pixels``."""
+        if not self.appearance.enabled:
+            return log_pixels
+        return (log_pixels.to(torch.float64) + self.appearance(frames)).to(log_pixels.dtype)
 
     def _tempered(self, joint: Tensor) -> Tensor:
         """Calibrated log P(y | frame) ``(batch, 3)`` from the joint."""
@@ -132,16 +146,26 @@ class SPNPolicy(nn.Module):
 
     @torch.jit.export
     def log_evidence(self, frames: Tensor) -> Tensor:
-        """log P(frame) with the action summed out, ``(batch,)``: high for familiar frames."""
+        """log P(frame) with the action summed out, ``(batch,)``: high for familiar frames.
+
+        The pixel network's log P(pixels) plus the appearance model's log-density (0 without one).
+        """
         _check_frames(frames)
-        return self._scores(frames)[1]
+        return self._with_appearance(self._scores(frames)[1], frames)
+
+    @torch.jit.export
+    def log_evidence_parts(self, frames: Tensor) -> Tuple[Tensor, Tensor]:
+        """``(log P(pixels) (batch,), log p(appearance) (batch,) float64)``: the two factors of
+        :meth:`log_evidence`."""
+        _check_frames(frames)
+        return self._scores(frames)[1], self.appearance(frames)
 
     @torch.jit.export
     def probs_and_evidence(self, frames: Tensor) -> Tuple[Tensor, Tensor]:
         """``(probs (batch, 3), log P(frame) (batch,))`` from one pass, for the driver's OOD gate."""
         _check_frames(frames)
         scores, evidence = self._scores(frames)
-        return self._tempered(scores).exp(), evidence
+        return self._tempered(scores).exp(), self._with_appearance(evidence, frames)
 
 
 class TensorizedPolicy(SPNPolicy):
@@ -228,6 +252,7 @@ def export_policy(policy: nn.Module, path: str | Path, write_arrays: bool = True
             num_classes=np.array(policy.num_classes, dtype=np.int64),
             temperature=np.array(policy.temperature, dtype=np.float64),
         )
+        arrays.update(policy.appearance.arrays())  # the appearance model, when the policy has one
         np.savez(npz_path, **arrays)
     return path, npz_path
 

@@ -55,3 +55,81 @@ class GaussianLeafLayer(nn.Module):
         if noise:
             drawn = drawn + torch.randn_like(drawn) * torch.exp(self.log_std.detach()).unsqueeze(1)
         return drawn
+
+
+class MultivariateGaussian(nn.Module):
+    """A Gaussian density N(z; mean, cov) over a feature vector of ``dim`` numbers.
+
+    A leaf over ``dim`` continuous variables: a product node with the rest of a network keeps it
+    a valid SPN (its scope is disjoint from the rest). Stored as the mean and ``whiten = L^-1``,
+    ``L`` the lower Cholesky factor of ``cov`` (``(dim, dim)``; for a diagonal covariance only
+    its diagonal ``(dim,)``, one per-feature scale), so a pass is one matrix (or elementwise)
+    product: ``log N = -0.5 |L^-1 (z - mean)|^2 - sum log diag(L) - dim/2 log 2 pi``.
+
+    ``dim = 0`` is the empty density (log 1 = 0 for every row): the placeholder of a model that
+    has none.
+
+    Args:
+        mean: ``(dim,)``.
+        cov: ``(dim, dim)`` symmetric positive definite, or ``(dim,)`` variances (diagonal).
+    """
+
+    def __init__(self, mean: Tensor, cov: Tensor) -> None:
+        super().__init__()
+        mean = mean.to(torch.float64).reshape(-1)
+        dim = int(mean.shape[0])
+        cov = cov.to(torch.float64)
+        self.dim: int = dim
+        self.diagonal: bool = cov.dim() == 1
+        if self.diagonal:
+            if cov.shape[0] != dim or not bool((cov > 0).all()):
+                raise ValueError(f"MultivariateGaussian: variances must be ({dim},) and positive")
+            whiten = cov.rsqrt()
+            log_norm = float(0.5 * cov.log().sum()) + dim * HALF_LOG_2PI
+        elif dim:
+            chol, info = torch.linalg.cholesky_ex(cov.reshape(dim, dim))
+            if int(info) != 0:
+                raise ValueError("MultivariateGaussian: cov is not positive definite")
+            whiten = torch.linalg.solve_triangular(chol, torch.eye(dim, dtype=torch.float64), upper=False)
+            log_norm = float(torch.log(torch.diagonal(chol)).sum()) + dim * HALF_LOG_2PI
+        else:
+            whiten = torch.zeros(0, 0, dtype=torch.float64)
+            log_norm = 0.0
+        self.register_buffer("mean", mean.clone())
+        self.register_buffer("whiten", whiten)
+        self.log_norm: float = log_norm
+
+    def forward(self, z: Tensor) -> Tensor:
+        """Log-densities ``(batch,)`` float64 of feature rows ``z`` ``(batch, dim)``."""
+        if self.dim == 0:
+            return torch.zeros(z.shape[0], dtype=torch.float64)
+        centred = z.to(torch.float64) - self.mean.unsqueeze(0)
+        u = centred * self.whiten.unsqueeze(0) if self.diagonal else centred @ self.whiten.t()
+        return -0.5 * (u * u).sum(1) - self.log_norm
+
+
+def fit_multivariate_gaussian(z: Tensor, shrinkage: float = 0.0, min_var: float = 1e-8) -> MultivariateGaussian:
+    """Maximum-likelihood :class:`MultivariateGaussian` of rows ``z`` ``(n, dim)``, regularized.
+
+    The covariance is the ML one shrunk towards its diagonal, ``(1 - shrinkage) S + shrinkage
+    diag(S)``, each variance floored at ``min_var`` (a feature constant over the rows must not
+    make the density a spike). ``shrinkage = 1`` gives the diagonal model (stored as such).
+    """
+    z = z.to(torch.float64)
+    if z.dim() != 2 or z.shape[0] < 2:
+        raise ValueError(f"fit_multivariate_gaussian needs (n >= 2, dim) rows, got {tuple(z.shape)}")
+    if not 0.0 <= shrinkage <= 1.0:
+        raise ValueError(f"shrinkage must be in [0, 1], got {shrinkage}")
+    if not min_var > 0:
+        raise ValueError(f"min_var must be > 0, got {min_var}")
+    if not bool(torch.isfinite(z).all()):
+        raise ValueError("fit_multivariate_gaussian: rows must be finite")
+    mean = z.mean(0)
+    centred = z - mean
+    s = centred.t() @ centred / z.shape[0]
+    var = torch.diagonal(s).clamp_min(min_var)
+    if shrinkage == 1.0:
+        return MultivariateGaussian(mean, var)
+    cov = (1.0 - shrinkage) * s
+    cov = cov - torch.diag(torch.diagonal(cov)) + torch.diag(var)  # diagonal: the floored variances
+    return MultivariateGaussian(mean, cov)

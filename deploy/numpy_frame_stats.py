@@ -1,0 +1,78 @@
+"""numpy evaluator of a policy's appearance model: ``log p(features(frame))`` (no torch).
+
+The twin of ``spn_torch/lane/frame_stats.py`` (same features, same order, float64): a Gaussian
+over the log colours of a coarse grid and four global statistics of the raw frame, stored in
+``policy.npz`` as ``appearance_version``, ``appearance_grid`` (rows, cols),
+``appearance_mean`` ``(d,)``, ``appearance_whiten`` (``(d,)`` per-feature inverse standard
+deviations, or ``(d, d)`` the inverse lower Cholesky factor of the covariance) and
+``appearance_log_norm``. A policy file without these arrays has no appearance model (0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from deploy.spec import PolicyFormatError
+
+FEATURES_VERSION = "frame_features/1"
+_LEVELS = 766
+
+
+def frame_features(frames: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """float64 ``(batch, rows * cols * 3 + 4)`` features of uint8 BGR frames ``(batch, H, W, 3)``."""
+    batch, height, width = frames.shape[:3]
+    x = frames.astype(np.float64)
+    cells = x.reshape(batch, rows, height // rows, cols, width // cols, 3).mean(4).mean(2)
+    colour = np.log(cells / 255.0 + 1.0 / 255.0).reshape(batch, -1)
+    s = x.sum(3)
+    g = s / 765.0
+    flat = g.reshape(batch, -1)
+    mean = flat.mean(1)
+    std = np.sqrt(((flat - mean[:, None]) ** 2).mean(1))
+    codes = s.reshape(batch, -1).astype(np.intp)
+    hist = np.zeros((batch, _LEVELS))
+    np.add.at(hist, (np.repeat(np.arange(batch), codes.shape[1]), codes.ravel()), 1.0)
+    p = hist / float(height * width)
+    idx = np.arange(_LEVELS, dtype=np.float64)
+    omega = np.cumsum(p, 1)
+    mu = np.cumsum(p * idx, 1)
+    mu_t = mu[:, -1:]
+    denom = omega * (1.0 - omega)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        between = np.where(denom > 1e-12, (mu_t * omega - mu) ** 2 / np.maximum(denom, 1e-12), 0.0)
+    best = between.argmax(1)
+    total = (p * (idx[None] - mu_t) ** 2).sum(1)
+    best_val = between[np.arange(batch), best]
+    separation = np.where(total > 1e-12, best_val / np.maximum(total, 1e-12), 0.0)
+    threshold = best.astype(np.float64) / 765.0
+    half = height // 2
+    top_minus_bottom = g[:, :half].reshape(batch, -1).mean(1) - g[:, half:].reshape(batch, -1).mean(1)
+    return np.concatenate([colour, np.stack([std, threshold, separation, top_minus_bottom], 1)], 1)
+
+
+class NumpyAppearance:
+    """``log p(features(frame))`` ``(batch,)`` from a ``policy.npz``'s ``appearance_*`` arrays."""
+
+    def __init__(self, arrays: dict, source: str = "policy.npz") -> None:
+        version = str(arrays["appearance_version"])
+        if version != FEATURES_VERSION:
+            raise PolicyFormatError(f"{source}: appearance_version is {version!r}, expected {FEATURES_VERSION!r}")
+        for key in ("appearance_grid", "appearance_mean", "appearance_whiten", "appearance_log_norm"):
+            if key not in arrays:
+                raise PolicyFormatError(f"{source}: missing array {key!r} (appearance model)")
+        grid = np.asarray(arrays["appearance_grid"]).astype(np.int64).ravel()
+        if grid.shape != (2,) or grid.min() < 1 or 45 % grid[0] or 80 % grid[1]:
+            raise PolicyFormatError(f"{source}: appearance_grid {grid.tolist()} must divide the 45 x 80 frame")
+        self.rows, self.cols = int(grid[0]), int(grid[1])
+        self.mean = np.asarray(arrays["appearance_mean"], dtype=np.float64).ravel()
+        self.whiten = np.asarray(arrays["appearance_whiten"], dtype=np.float64)
+        self.log_norm = float(arrays["appearance_log_norm"])
+        d = self.rows * self.cols * 3 + 4
+        if self.mean.shape != (d,) or self.whiten.shape not in ((d,), (d, d)):
+            raise PolicyFormatError(f"{source}: appearance_mean {self.mean.shape} / appearance_whiten {self.whiten.shape} "
+                                    f"do not fit the grid's {d} features")
+
+    def __call__(self, frames: np.ndarray) -> np.ndarray:
+        centred = frame_features(frames, self.rows, self.cols) - self.mean[None]
+        u = centred * self.whiten[None] if self.whiten.ndim == 1 else centred @ self.whiten.T
+        return -0.5 * (u * u).sum(1) - self.log_norm

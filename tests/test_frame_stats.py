@@ -1,0 +1,159 @@
+"""The appearance factor of log P(frame): Gaussian layer, frame features (torch = numpy), policy wiring."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_ood import naive_bayes_policy
+
+from deploy.numpy_frame_stats import NumpyAppearance
+from deploy.numpy_frame_stats import frame_features as np_features
+from deploy.numpy_runtime import load_npz
+from deploy.spec import PolicyFormatError
+from spn_torch.lane.frame_stats import (FrameAppearance, check_grid, fit_frame_appearance, frame_features,
+                                        num_features)
+from spn_torch.lane.policy import SPNPolicy, export_policy
+from spn_torch.layers.gaussian import MultivariateGaussian, fit_multivariate_gaussian
+
+
+def lit_frames(n: int, seed: int, light: float = 1.0) -> np.ndarray:
+    """Frames of a grey floor with a bright band, noise and a per-frame light factor around ``light``."""
+    rng = np.random.default_rng(seed)
+    base = np.full((n, 45, 80, 3), 110.0) + rng.normal(0, 8, (n, 1, 1, 3))
+    cols = rng.integers(10, 60, n)
+    xx = np.arange(80)[None, None, :]
+    band = (np.abs(xx - cols[:, None, None]) < 6)[..., None]
+    img = np.where(band, 230.0, base) + rng.normal(0, 6, (n, 45, 80, 3))
+    img = img * (light * rng.uniform(0.85, 1.15, n))[:, None, None, None]
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+# ------------------------------------------------------------------ the Gaussian layer
+@pytest.mark.parametrize("diagonal", [False, True])
+def test_gaussian_log_density_matches_torch_distributions(diagonal):
+    rng = np.random.default_rng(0)
+    a = torch.from_numpy(rng.normal(size=(5, 5)))
+    cov = a @ a.t() + 0.5 * torch.eye(5, dtype=torch.float64)
+    if diagonal:
+        cov = torch.diag(torch.diagonal(cov))
+    mean = torch.from_numpy(rng.normal(size=5))
+    g = MultivariateGaussian(mean, torch.diagonal(cov) if diagonal else cov)
+    assert g.diagonal == diagonal
+    z = torch.from_numpy(rng.normal(size=(7, 5)))
+    ref = torch.distributions.MultivariateNormal(mean, covariance_matrix=cov).log_prob(z)
+    torch.testing.assert_close(g(z), ref, rtol=0, atol=1e-10)
+    torch.testing.assert_close(torch.jit.script(g)(z), ref, rtol=0, atol=1e-10)
+
+
+def test_gaussian_empty_and_bad_covariance():
+    empty = MultivariateGaussian(torch.zeros(0), torch.zeros(0, 0))
+    assert torch.equal(empty(torch.zeros(4, 0)), torch.zeros(4, dtype=torch.float64))
+    with pytest.raises(ValueError, match="positive definite"):
+        MultivariateGaussian(torch.zeros(2), torch.tensor([[1.0, 2.0], [2.0, 1.0]]))
+    with pytest.raises(ValueError, match="positive"):
+        MultivariateGaussian(torch.zeros(2), torch.tensor([1.0, 0.0]))
+
+
+def test_fit_is_maximum_likelihood_and_regularized():
+    rng = np.random.default_rng(1)
+    z = torch.from_numpy(rng.normal(size=(400, 3)) @ np.array([[1.0, 0.5, 0], [0, 1.0, 0.3], [0, 0, 0.2]]))
+    g = fit_multivariate_gaussian(z, shrinkage=0.0)
+    ml_cov = torch.from_numpy(np.cov(z.numpy().T, bias=True))
+    ref = torch.distributions.MultivariateNormal(z.mean(0), covariance_matrix=ml_cov).log_prob(z)
+    torch.testing.assert_close(g(z), ref, rtol=0, atol=1e-9)
+    # the ML Gaussian beats any perturbed one on its own rows
+    other = MultivariateGaussian(z.mean(0) + 0.05, ml_cov * 1.1)
+    assert float(g(z).sum()) > float(other(z).sum())
+    diag = fit_multivariate_gaussian(z, shrinkage=1.0)
+    assert diag.diagonal
+    torch.testing.assert_close(diag.whiten, torch.diagonal(ml_cov).rsqrt())
+    flat = fit_multivariate_gaussian(torch.cat([z, torch.ones(400, 1)], 1), shrinkage=0.3, min_var=1e-4)
+    assert torch.isfinite(flat(torch.cat([z, torch.full((400, 1), 1.01)], 1))).all()
+    with pytest.raises(ValueError, match="shrinkage"):
+        fit_multivariate_gaussian(z, shrinkage=1.5)
+    with pytest.raises(ValueError, match="finite"):
+        fit_multivariate_gaussian(torch.full((3, 2), float("nan")))
+
+
+# ------------------------------------------------------------------ features
+def test_features_torch_equal_numpy_and_known_values():
+    frames = np.concatenate([lit_frames(6, 2), np.random.default_rng(3).integers(0, 256, (4, 45, 80, 3), dtype=np.uint8),
+                             np.full((1, 45, 80, 3), 77, np.uint8)])
+    two_tone = np.full((1, 45, 80, 3), 20, np.uint8)
+    two_tone[:, 30:] = 200  # lower third bright
+    frames = np.concatenate([frames, two_tone])
+    t = frame_features(torch.from_numpy(frames), 15, 16).numpy()
+    n = np_features(frames, 15, 16)
+    assert t.shape == (len(frames), num_features((15, 16)))
+    np.testing.assert_allclose(t, n, rtol=0, atol=1e-12)
+    flat, tt = t[-2, -4:], t[-1, -4:]
+    np.testing.assert_allclose(flat, [0.0, 0.0, 0.0, 0.0], atol=1e-12)  # a flat frame: no spread, no separation
+    assert tt[1] == pytest.approx(60 / 765)  # Otsu: first threshold between the two tones (3 * 20)
+    assert tt[2] == pytest.approx(1.0)  # two tones are perfectly separated
+    assert tt[3] == pytest.approx((20 * 3 - (200 * 3 * 15 + 20 * 3 * 8) / 23) / 765)
+    assert t[-1, 0] == pytest.approx(np.log(21 / 255))  # top-left cell, channel B
+
+
+def test_grid_must_divide_the_frame():
+    check_grid((9, 10))
+    with pytest.raises(ValueError, match="divide"):
+        check_grid((7, 16))
+    with pytest.raises(ValueError, match="uint8"):
+        fit_frame_appearance(np.zeros((3, 45, 80, 3), np.float32))
+
+
+def test_dark_frames_are_unlikely_under_the_appearance_model():
+    app = fit_frame_appearance(lit_frames(300, 4), grid=(9, 10))
+    familiar, dark = app(torch.from_numpy(lit_frames(50, 5))), app(torch.from_numpy(lit_frames(50, 6, light=0.3)))
+    assert float(dark.max()) < float(familiar.min())
+
+
+# ------------------------------------------------------------------ policy wiring and the numpy runtime
+@pytest.fixture(scope="module")
+def policies():
+    plain, _, _ = naive_bayes_policy(0)
+    app = fit_frame_appearance(lit_frames(200, 7))
+    with_app = SPNPolicy(plain.preprocess, plain.spn, {"schema": "x"}, appearance=app)
+    with_app.metadata = plain.metadata
+    return plain, with_app
+
+
+def test_class_probabilities_unchanged_and_evidence_is_the_product(policies):
+    plain, with_app = policies
+    x = torch.from_numpy(np.concatenate([lit_frames(5, 8), lit_frames(3, 9, light=0.3)]))
+    assert torch.equal(plain(x), with_app(x))
+    assert torch.equal(plain.log_posterior(x), with_app.log_posterior(x))
+    px, app = with_app.log_evidence_parts(x)
+    torch.testing.assert_close(px, plain.log_evidence(x))
+    assert torch.equal(plain.log_evidence_parts(x)[1], torch.zeros(8, dtype=torch.float64))
+    torch.testing.assert_close(with_app.log_evidence(x), (px.double() + app).to(px.dtype))
+    probs, ev = with_app.probs_and_evidence(x)
+    assert torch.equal(probs, plain.probs_and_evidence(x)[0])
+    torch.testing.assert_close(ev, with_app.log_evidence(x))
+    assert float(app[5:].max()) < float(app[:5].min())  # dark frames: far less likely appearance
+
+
+def test_exported_files_agree_and_old_files_load(policies, tmp_path):
+    _, with_app = policies
+    pt, npz = export_policy(with_app, tmp_path / "policy.pt")
+    x = np.concatenate([lit_frames(4, 10), lit_frames(2, 11, light=0.4)])
+    scripted = torch.jit.load(str(pt))
+    ts_probs, ts_ev = scripted.probs_and_evidence(torch.from_numpy(x))
+    runtime = load_npz(npz)
+    np_probs, np_ev = runtime.predict_with_evidence(x)
+    np.testing.assert_allclose(np_probs, ts_probs.numpy(), atol=1e-6)
+    np.testing.assert_allclose(np_ev, ts_ev.double().numpy(), rtol=1e-6)
+    np.testing.assert_allclose(runtime.appearance(x), scripted.log_evidence_parts(torch.from_numpy(x))[1].numpy(),
+                               rtol=0, atol=1e-9)
+    # a file written before the appearance model: log P(frame) is the pixel network's alone
+    with np.load(npz) as data:
+        arrays = {k: data[k] for k in data.files if not k.startswith("appearance_")}
+    old = tmp_path / "old.npz"
+    np.savez(old, **arrays)
+    old_probs, old_ev = load_npz(old).predict_with_evidence(x)
+    np.testing.assert_allclose(old_ev, np_ev - runtime.appearance(x), rtol=1e-9)
+    assert np.array_equal(old_probs, np_probs)
+    bad = dict(arrays, appearance_version=np.array("frame_features/1"), appearance_grid=np.array([7, 16]))
+    with pytest.raises(PolicyFormatError, match="appearance"):
+        NumpyAppearance(bad, "bad.npz")
