@@ -69,8 +69,12 @@ def probe(spn_dir: str, cnn_dir: str | None = None, extra: List[str] = (), n: in
     out: Dict[str, Any] = {"spn_run": str(run.folder), "cnn_run": str(cnn.folder) if cnn else None, "n_test": len(test_y)}
 
     # ---- OOD
-    scorers = {f"{run.label} log P(x)": lambda f: ood.log_evidence_scores(run.policy, f),
-               f"{run.label} max-softmax": lambda f: ood.max_softmax_scores(run.policy, f)}
+    scorers = {f"{run.label} log P(x)": lambda f: ood.log_evidence_scores(run.policy, f)}
+    if hasattr(run.policy, "log_evidence_parts") and run.meta.get("appearance", {}).get("enabled"):
+        # the two factors of log P(x): the pixel network and the appearance model (docs/probabilistic.md)
+        scorers[f"{run.label} log P(pixels)"] = lambda f: ood.evidence_part_scores(run.policy, f, 0)
+        scorers[f"{run.label} log p(appearance)"] = lambda f: ood.evidence_part_scores(run.policy, f, 1)
+    scorers[f"{run.label} max-softmax"] = lambda f: ood.max_softmax_scores(run.policy, f)
     if cnn is not None:
         scorers[f"{cnn.label} max-softmax"] = lambda f: ood.max_softmax_scores(cnn.policy, f)
     steps.next(f"rendering {shift_n} frames for each of {len(ood.SHIFTS)} shifts")
@@ -86,8 +90,16 @@ def probe(spn_dir: str, cnn_dir: str | None = None, extra: List[str] = (), n: in
     thr = meta["ood_threshold"]
     out["ood_calibration"] = meta
     out["ood_flag_rate"] = {"test (in-distribution)": float(np.mean(ood.log_evidence_scores(run.policy, test_x) < thr))}
+    if len(data.calib_frames):  # frames of worlds neither trained nor tested on: false alarms there
+        out["ood_flag_rate"]["unseen worlds (in-distribution)"] = float(
+            np.mean(ood.log_evidence_scores(run.policy, data.calib_frames) < thr))
     for name, frames in shifts.items():
         out["ood_flag_rate"][name] = float(np.mean(ood.log_evidence_scores(run.policy, frames) < thr))
+    if "ood_threshold" in run.meta:  # the threshold the policy carries (calibrated by train.py on validation frames)
+        own = float(run.meta["ood_threshold"])
+        sets = {"test (in-distribution)": test_x, "unseen worlds (in-distribution)": data.calib_frames, **shifts}
+        out["ood_flag_rate_policy_threshold"] = {"threshold": own, **{
+            name: float(np.mean(ood.log_evidence_scores(run.policy, frames) < own)) for name, frames in sets.items() if len(frames)}}
 
     # ---- occlusion
     steps.next(f"accuracy under occlusion ({len(fractions)} fractions, random and block)")
@@ -147,8 +159,14 @@ def format_tables(res: Dict[str, Any]) -> str:
     for shift, row in auc.items():
         lines.append(f"| {shift} | " + " | ".join(f"{row[c]:.3f}" for c in cols)
                      + f" | {100 * res['ood_flag_rate'].get(shift, float('nan')):.0f} % |")
+    unseen = res["ood_flag_rate"].get("unseen worlds (in-distribution)")
     lines.append(f"\nthreshold {res['ood_calibration']['ood_threshold']:.1f} (1 % of training frames below); "
-                 f"test frames flagged: {100 * res['ood_flag_rate']['test (in-distribution)']:.1f} %\n")
+                 f"test frames flagged: {100 * res['ood_flag_rate']['test (in-distribution)']:.1f} %"
+                 + (f"; frames of unseen worlds flagged: {100 * unseen:.1f} %" if unseen is not None else "") + "\n")
+    own = res.get("ood_flag_rate_policy_threshold")
+    if own:
+        lines.append(f"at the policy's own threshold {own['threshold']:.1f}: " + ", ".join(
+            f"{name} {100 * v:.1f} %" for name, v in own.items() if name != "threshold") + "\n")
     for kind, curve in res["occlusion"].items():
         fr = list(next(iter(curve.values())))
         lines += [f"Accuracy vs {kind} occlusion (fraction of pixels missing)", "",

@@ -42,6 +42,16 @@ def log_evidence_scores(policy: Any, frames: np.ndarray, batch: int = 256) -> np
     return _batched(policy.log_evidence, frames, batch)
 
 
+def evidence_part_scores(policy: Any, frames: np.ndarray, part: int, batch: int = 256) -> np.ndarray:
+    """One factor of ``log P(frame)`` ``(n,)``: ``part`` 0 the pixel network's log P(pixels), 1 the
+    appearance model's log-density (``policy.log_evidence_parts``; 0 for a policy without one)."""
+    if not hasattr(policy, "log_evidence_parts"):
+        raise TypeError("evidence_part_scores: the policy has no log_evidence_parts method")
+    if part not in (0, 1):
+        raise ValueError(f"part must be 0 (pixels) or 1 (appearance), got {part}")
+    return _batched(lambda x: policy.log_evidence_parts(x)[part], frames, batch)
+
+
 def max_softmax_scores(policy: Any, frames: np.ndarray, batch: int = 256) -> np.ndarray:
     """The max-softmax baseline: ``max_y P(y | frame)`` ``(n,)`` of any policy."""
     return _batched(lambda x: policy(x).max(1).values, frames, batch)
