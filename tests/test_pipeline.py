@@ -184,6 +184,11 @@ def test_policy_carries_ood_threshold_and_one_pass_evidence(tiny_run) -> None:
         probs, log_px = policy.probs_and_evidence(x)
         torch.testing.assert_close(probs, policy(x), atol=1e-6, rtol=0)
         torch.testing.assert_close(log_px, policy.log_evidence(x), atol=1e-2, rtol=1e-6)
+        # log P(frame) is the pixel network's plus the appearance model's, fitted by the run
+        pixels, appearance = policy.log_evidence_parts(x)
+        torch.testing.assert_close(log_px.double(), pixels.double() + appearance, atol=1e-2, rtol=1e-6)
+    assert metrics["appearance"]["enabled"] and meta["appearance"]["grid"] == metrics["appearance"]["grid"]
+    assert metrics["appearance"]["fit_frames"] == metrics["augment"]["n_train_augmented"]
 
 
 def test_tiny_convspn_run_trains_calibrates_and_exports(tmp_path) -> None:
