@@ -22,16 +22,17 @@ def frame_features(frames: np.ndarray, rows: int, cols: int) -> np.ndarray:
     """float64 ``(batch, rows * cols * 3 + 4)`` features of uint8 BGR frames ``(batch, H, W, 3)``."""
     batch, height, width = frames.shape[:3]
     x = frames.astype(np.float64)
-    cells = x.reshape(batch, rows, height // rows, cols, width // cols, 3).mean(4).mean(2)
+    h, w = height // rows, width // cols
+    cells = x.reshape(batch, rows, h, width * 3).sum(2).reshape(batch, rows, cols, w, 3).sum(3) / float(h * w)
     colour = np.log(cells / 255.0 + 1.0 / 255.0).reshape(batch, -1)
-    s = x.sum(3)
+    s = x[..., 0] + x[..., 1] + x[..., 2]  # integers 0..765, exact in float64
     g = s / 765.0
     flat = g.reshape(batch, -1)
     mean = flat.mean(1)
     std = np.sqrt(((flat - mean[:, None]) ** 2).mean(1))
     codes = s.reshape(batch, -1).astype(np.intp)
-    hist = np.zeros((batch, _LEVELS))
-    np.add.at(hist, (np.repeat(np.arange(batch), codes.shape[1]), codes.ravel()), 1.0)
+    offsets = (np.arange(batch, dtype=np.intp) * _LEVELS)[:, None]
+    hist = np.bincount((codes + offsets).ravel(), minlength=batch * _LEVELS).reshape(batch, _LEVELS).astype(np.float64)
     p = hist / float(height * width)
     idx = np.arange(_LEVELS, dtype=np.float64)
     omega = np.cumsum(p, 1)

@@ -61,9 +61,10 @@ def frame_features(frames: Tensor, grid_rows: int, grid_cols: int) -> Tensor:
     batch, height, width = frames.shape[0], frames.shape[1], frames.shape[2]
     levels = 766  # B + G + R takes the integer values 0..765
     x = frames.to(torch.float64)
-    cells = x.reshape(batch, grid_rows, height // grid_rows, grid_cols, width // grid_cols, 3).mean(4).mean(2)
+    h, w = height // grid_rows, width // grid_cols
+    cells = x.reshape(batch, grid_rows, h, width * 3).sum(2).reshape(batch, grid_rows, grid_cols, w, 3).sum(3) / float(h * w)
     colour = torch.log(cells / 255.0 + 1.0 / 255.0).reshape(batch, -1)
-    s = x.sum(3)  # (batch, H, W) integers 0..765
+    s = x[..., 0] + x[..., 1] + x[..., 2]  # (batch, H, W) integers 0..765, exact in float64
     n = float(height * width)
     g = s / 765.0
     flat = g.reshape(batch, -1)
