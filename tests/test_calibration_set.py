@@ -9,7 +9,8 @@ import torch
 from spn_torch.lane.data import DataError
 from spn_torch.lane.datasets import CALIBRATION_SEED_OFFSET, EMPTY_FRAMES, EMPTY_LABELS, LaneData, calibration_set
 from spn_torch.lane.pipeline import ConfigError, check_config, run
-from spn_torch.lane.temperature import fit_set, fit_temperature, fit_temperature_ece
+from spn_torch.lane.temperature import (fit_set, fit_temperature, fit_temperature_brier, fit_temperature_ece,
+                                        fit_temperature_match, tempered_brier)
 from spn_torch.lane.calibration import expected_calibration_error
 from spn_torch.lane.temperature import softmax
 from spn_torch.lane.world.config import WorldConfig
@@ -111,3 +112,43 @@ def test_temperature_is_fitted_on_the_calibration_frames_and_early_stopping_is_u
     assert plain["accuracy"] == metrics["accuracy"] and plain["validation_accuracy"] == metrics["validation_accuracy"]
     saved = json.loads((tmp_path / "cal" / "metrics.json").read_text())
     assert saved["calibration"]["fitted_on"] == "calibration"
+
+
+def _overconfident(n: int = 600, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    labels = rng.integers(0, 3, n)
+    return 4.0 * (rng.normal(size=(n, 3)) + 1.5 * np.eye(3)[labels]), labels
+
+
+def test_match_temperature_makes_mean_confidence_equal_accuracy():
+    scores, labels = _overconfident()
+    t = fit_temperature_match(scores, labels)
+    probs = softmax(scores / t)
+    accuracy = (scores.argmax(1) == labels).mean()
+    assert t > 1.0 and probs.max(1).mean() == pytest.approx(accuracy, abs=1e-6)
+    assert softmax(scores).max(1).mean() > accuracy + 0.05  # it was overconfident before
+
+
+def test_match_temperature_clamps_when_accuracy_is_out_of_reach():
+    labels = np.zeros(50, np.int64)
+    scores = np.tile([0.0, 3.0, 0.0], (50, 1))  # always wrong: accuracy 0 < 1/3, the floor of confidence
+    assert fit_temperature_match(scores, labels) == pytest.approx(100.0, rel=1e-3)
+
+
+def test_brier_temperature_minimizes_the_brier_score():
+    scores, labels = _overconfident(seed=1)
+    t = fit_temperature_brier(scores, labels)
+    grid = np.exp(np.linspace(np.log(0.2), np.log(20), 401))
+    best = grid[np.argmin([tempered_brier(scores, labels, g) for g in grid])]
+    assert t == pytest.approx(best, rel=0.02) and t > 1.0
+    assert tempered_brier(scores, labels, t) < tempered_brier(scores, labels, 1.0)
+
+
+@pytest.mark.parametrize("fit", ["fit_temperature_brier", "fit_temperature_match"])
+def test_alternative_objectives_reject_bad_scores_by_name(fit):
+    import spn_torch.lane.temperature as temperature
+
+    with pytest.raises(ValueError, match=fit):
+        getattr(temperature, fit)(np.zeros((0, 3)), np.zeros(0, np.int64))
+    with pytest.raises(ValueError, match=fit):
+        getattr(temperature, fit)(np.array([[0.0, np.inf, 1.0]]), np.array([0]))

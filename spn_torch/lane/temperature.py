@@ -86,8 +86,70 @@ def fit_temperature_ece(scores: np.ndarray, labels: np.ndarray, bins: int = 10, 
     return float(temps[best[np.argmin(np.abs(np.log(temps[best])))]])
 
 
+def _checked(scores: np.ndarray, labels: np.ndarray, name: str) -> Tuple[np.ndarray, np.ndarray]:
+    scores = np.asarray(scores, dtype=np.float64)
+    labels = np.asarray(labels, dtype=np.int64)
+    if scores.ndim != 2 or len(scores) != len(labels) or len(labels) == 0:
+        raise ValueError(f"{name} needs scores (n, C) and labels (n,) with n >= 1, got {scores.shape}, {labels.shape}")
+    if not np.isfinite(scores).all():
+        raise ValueError(f"{name}: scores must be finite")
+    return scores, labels
+
+
+def tempered_brier(scores: np.ndarray, labels: np.ndarray, temperature: float) -> float:
+    """Mean Brier score ``sum_c (p_c - [c = y])^2`` of ``softmax(scores (n, C) / T)`` against ``labels`` ``(n,)``."""
+    p = softmax(np.asarray(scores, dtype=np.float64) / temperature)
+    p[np.arange(len(labels)), labels] -= 1.0
+    return float((p * p).sum(axis=1).mean())
+
+
+def fit_temperature_brier(scores: np.ndarray, labels: np.ndarray, iterations: int = 60) -> float:
+    """The temperature in [0.05, 100] minimizing :func:`tempered_brier` (golden-section search in log T).
+
+    The Brier score is proper and bin-free like the NLL but bounded per frame, so a few
+    confidently wrong frames weigh less than under the NLL.
+    """
+    scores, labels = _checked(scores, labels, "fit_temperature_brier")
+    lo, hi = LOG_T_RANGE
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo + (1 - ratio) * (hi - lo), lo + ratio * (hi - lo)
+    fa, fb = tempered_brier(scores, labels, math.exp(a)), tempered_brier(scores, labels, math.exp(b))
+    for _ in range(iterations):
+        if fa <= fb:
+            hi, b, fb = b, a, fa
+            a = lo + (1 - ratio) * (hi - lo)
+            fa = tempered_brier(scores, labels, math.exp(a))
+        else:
+            lo, a, fa = a, b, fb
+            b = lo + ratio * (hi - lo)
+            fb = tempered_brier(scores, labels, math.exp(b))
+    return float(math.exp((lo + hi) / 2))
+
+
+def fit_temperature_match(scores: np.ndarray, labels: np.ndarray, iterations: int = 60) -> float:
+    """The temperature in [0.05, 100] at which the mean top probability of ``softmax(scores (n, C) / T)``
+    equals the accuracy of ``scores`` on ``labels`` ``(n,)`` (bisection in log T).
+
+    The mean top probability falls monotonically as T grows (from 1 towards 1/C) and the
+    accuracy does not depend on T, so the root is unique; an accuracy outside the reachable
+    range gives the nearer end of [0.05, 100]. Bin-free, it targets mean confidence - accuracy
+    directly and ignores how confidence is spread over frames.
+    """
+    scores, labels = _checked(scores, labels, "fit_temperature_match")
+    accuracy = float((scores.argmax(axis=1) == labels).mean())
+    lo, hi = LOG_T_RANGE
+    for _ in range(iterations):
+        mid = (lo + hi) / 2
+        if softmax(scores / math.exp(mid)).max(axis=1).mean() > accuracy:
+            lo = mid  # still overconfident: a higher temperature
+        else:
+            hi = mid
+    return float(math.exp((lo + hi) / 2))
+
+
 #: temperature objectives by name (benchmarks/bench_calibration.py compares them)
-FITS = {"nll": fit_temperature, "ece": fit_temperature_ece}
+FITS = {"nll": fit_temperature, "ece": fit_temperature_ece, "brier": fit_temperature_brier,
+        "match": fit_temperature_match}
 
 
 def _no_calibration_frames(how: str) -> ValueError:
