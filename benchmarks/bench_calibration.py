@@ -1,6 +1,8 @@
 """Choosing the calibration set and the temperature objective without the test split (issue #11).
 
     python benchmarks/bench_calibration.py --seeds 0 1 2 --out /tmp/calib_bench
+    python benchmarks/bench_calibration.py --seeds 0 1 2 3 4 --pool-tracks 128 --pool-n 1280 \
+        --dense-tracks 32 --dense-n 1280 --out /tmp/calib_bench      # the 2026-12-21 table
 
 Per seed: trains the default policy (``python train.py`` with the closed loop off and no
 calibration set, so the network is the one the default keeps: early stopping on the frame
@@ -11,9 +13,13 @@ validation split is untouched by calibration), then scores (uncalibrated log P(y
   ``data.calibration_frames`` renders them (seed ``CALIBRATION_SEED_OFFSET + seed``);
 * a tuning set of ``--tune-n`` frames from ``--tune-tracks`` other worlds (seed 10_000 + seed).
 
-Candidates (number of calibration worlds M and frames N taken from the pool, fit set
-validation / calibration / pooled, objective NLL or ECE, ECE bins) are scored on the tuning
-set only; the test figures are printed for the record, after the choice. Scores are cached in
+With ``--dense-tracks`` a second pool (``--dense-n`` frames of that many more worlds, seed
+1,500,000 + seed) measures more frames per world. ``--train OVERRIDE ...`` trains another
+policy (a training-side choice; give it its own ``--out``).
+
+Candidates (number of calibration worlds M and frames N taken from a pool, fit set
+validation / calibration / pooled / dense, objective NLL, Brier, mean-confidence matching or
+ECE with 5 / 10 / 15 bins) are scored on the tuning set only; the test figures are printed for the record, after the choice. Scores are cached in
 ``--out`` (``scores_seed{S}.npz``), so a rerun only recomputes the table.
 """
 

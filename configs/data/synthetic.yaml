@@ -14,8 +14,9 @@ validation_fraction: 0.2   # share of the training frames (frames) or tracks (tr
 validation_split: frames   # frames: stratified frames; tracks: whole training tracks held out (like the test split),
                            # which drove held-out worlds worse over 3 seeds (docs/benchmarks.md, "Validation split and driving")
 tracks: 8           # procedural tracks per split
-calibration_frames: 160    # frames rendered from held-out worlds (neither train nor test) to fit the temperature on (0: none)
-calibration_tracks: 16     # worlds (procedural tracks) they are spread over; chosen on a tuning set of other worlds
+calibration_frames: 640    # frames rendered from held-out worlds (neither train nor test) to fit the temperature on (0: none)
+calibration_tracks: 32     # worlds (procedural tracks) they are spread over; both chosen on a tuning set of other worlds
+                           # (docs/benchmarks.md "Calibration set size and objective"; tuning ECE 0.044 with 160 of 16, 0.032 with 640 of 32)
 calibration_fit: calibration  # the temperature's fit set: calibration | validation | pooled (both); not early stopping
                               # (docs/pipeline.md "Calibration", docs/benchmarks.md "Calibration on held-out worlds")
 seed: ${seed}

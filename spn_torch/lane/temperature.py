@@ -10,8 +10,10 @@ expected calibration error before and after on the test split.
 The fit set is chosen by ``data.calibration_fit`` (:data:`FIT_SETS`): ``calibration`` (the
 ``data.calibration_frames`` rendered from held-out worlds, the synthetic default),
 ``validation`` (the early-stopping split; the only choice for sources without a calibration
-set) or ``pooled`` (both). :func:`fit_temperature_ece` (a grid minimizing the binned ECE) is
-the alternative objective that benchmarks/bench_calibration.py compared; NLL is kept.
+set) or ``pooled`` (both). :func:`fit_temperature_ece` (a grid minimizing the binned ECE),
+:func:`fit_temperature_brier` (the Brier score) and :func:`fit_temperature_match` (mean
+confidence = accuracy) are the alternative objectives benchmarks/bench_calibration.py compares
+(:data:`FITS`); none beat the NLL on every seed of the tuning set, so the NLL is kept.
 """
 
 from __future__ import annotations
