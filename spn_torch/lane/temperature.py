@@ -19,7 +19,7 @@ confidence = accuracy) are the alternative objectives benchmarks/bench_calibrati
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, Mapping, Tuple
+from typing import Any, Callable, Dict, Mapping, Tuple
 
 import numpy as np
 
@@ -57,19 +57,24 @@ def fit_temperature(scores: np.ndarray, labels: np.ndarray, iterations: int = 60
         raise ValueError(f"fit_temperature needs scores (n, C) and labels (n,) with n >= 1, got {scores.shape}, {labels.shape}")
     if not np.isfinite(scores).all():
         raise ValueError("fit_temperature: scores must be finite")
+    return _golden_log_t(lambda t: tempered_nll(scores, labels, t), iterations)
+
+
+def _golden_log_t(loss: Callable[[float], float], iterations: int) -> float:
+    """The T in [0.05, 100] minimizing ``loss(T)`` by golden-section search in log T (``iterations`` steps)."""
     lo, hi = LOG_T_RANGE
     ratio = (math.sqrt(5.0) - 1.0) / 2.0
     a, b = lo + (1 - ratio) * (hi - lo), lo + ratio * (hi - lo)
-    fa, fb = tempered_nll(scores, labels, math.exp(a)), tempered_nll(scores, labels, math.exp(b))
+    fa, fb = loss(math.exp(a)), loss(math.exp(b))
     for _ in range(iterations):
         if fa <= fb:
             hi, b, fb = b, a, fa
             a = lo + (1 - ratio) * (hi - lo)
-            fa = tempered_nll(scores, labels, math.exp(a))
+            fa = loss(math.exp(a))
         else:
             lo, a, fa = a, b, fb
             b = lo + ratio * (hi - lo)
-            fb = tempered_nll(scores, labels, math.exp(b))
+            fb = loss(math.exp(b))
     return float(math.exp((lo + hi) / 2))
 
 
@@ -112,20 +117,7 @@ def fit_temperature_brier(scores: np.ndarray, labels: np.ndarray, iterations: in
     confidently wrong frames weigh less than under the NLL.
     """
     scores, labels = _checked(scores, labels, "fit_temperature_brier")
-    lo, hi = LOG_T_RANGE
-    ratio = (math.sqrt(5.0) - 1.0) / 2.0
-    a, b = lo + (1 - ratio) * (hi - lo), lo + ratio * (hi - lo)
-    fa, fb = tempered_brier(scores, labels, math.exp(a)), tempered_brier(scores, labels, math.exp(b))
-    for _ in range(iterations):
-        if fa <= fb:
-            hi, b, fb = b, a, fa
-            a = lo + (1 - ratio) * (hi - lo)
-            fa = tempered_brier(scores, labels, math.exp(a))
-        else:
-            lo, a, fa = a, b, fb
-            b = lo + ratio * (hi - lo)
-            fb = tempered_brier(scores, labels, math.exp(b))
-    return float(math.exp((lo + hi) / 2))
+    return _golden_log_t(lambda t: tempered_brier(scores, labels, t), iterations)
 
 
 def fit_temperature_match(scores: np.ndarray, labels: np.ndarray, iterations: int = 60) -> float:
