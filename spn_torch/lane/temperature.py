@@ -10,14 +10,16 @@ expected calibration error before and after on the test split.
 The fit set is chosen by ``data.calibration_fit`` (:data:`FIT_SETS`): ``calibration`` (the
 ``data.calibration_frames`` rendered from held-out worlds, the synthetic default),
 ``validation`` (the early-stopping split; the only choice for sources without a calibration
-set) or ``pooled`` (both). :func:`fit_temperature_ece` (a grid minimizing the binned ECE) is
-the alternative objective that benchmarks/bench_calibration.py compared; NLL is kept.
+set) or ``pooled`` (both). :func:`fit_temperature_ece` (a grid minimizing the binned ECE),
+:func:`fit_temperature_brier` (the Brier score) and :func:`fit_temperature_match` (mean
+confidence = accuracy) are the alternative objectives benchmarks/bench_calibration.py compares
+(:data:`FITS`); none beat the NLL on every seed of the tuning set, so the NLL is kept.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, Mapping, Tuple
+from typing import Any, Callable, Dict, Mapping, Tuple
 
 import numpy as np
 
@@ -55,19 +57,24 @@ def fit_temperature(scores: np.ndarray, labels: np.ndarray, iterations: int = 60
         raise ValueError(f"fit_temperature needs scores (n, C) and labels (n,) with n >= 1, got {scores.shape}, {labels.shape}")
     if not np.isfinite(scores).all():
         raise ValueError("fit_temperature: scores must be finite")
+    return _golden_log_t(lambda t: tempered_nll(scores, labels, t), iterations)
+
+
+def _golden_log_t(loss: Callable[[float], float], iterations: int) -> float:
+    """The T in [0.05, 100] minimizing ``loss(T)`` by golden-section search in log T (``iterations`` steps)."""
     lo, hi = LOG_T_RANGE
     ratio = (math.sqrt(5.0) - 1.0) / 2.0
     a, b = lo + (1 - ratio) * (hi - lo), lo + ratio * (hi - lo)
-    fa, fb = tempered_nll(scores, labels, math.exp(a)), tempered_nll(scores, labels, math.exp(b))
+    fa, fb = loss(math.exp(a)), loss(math.exp(b))
     for _ in range(iterations):
         if fa <= fb:
             hi, b, fb = b, a, fa
             a = lo + (1 - ratio) * (hi - lo)
-            fa = tempered_nll(scores, labels, math.exp(a))
+            fa = loss(math.exp(a))
         else:
             lo, a, fa = a, b, fb
             b = lo + ratio * (hi - lo)
-            fb = tempered_nll(scores, labels, math.exp(b))
+            fb = loss(math.exp(b))
     return float(math.exp((lo + hi) / 2))
 
 
@@ -86,8 +93,57 @@ def fit_temperature_ece(scores: np.ndarray, labels: np.ndarray, bins: int = 10, 
     return float(temps[best[np.argmin(np.abs(np.log(temps[best])))]])
 
 
+def _checked(scores: np.ndarray, labels: np.ndarray, name: str) -> Tuple[np.ndarray, np.ndarray]:
+    scores = np.asarray(scores, dtype=np.float64)
+    labels = np.asarray(labels, dtype=np.int64)
+    if scores.ndim != 2 or len(scores) != len(labels) or len(labels) == 0:
+        raise ValueError(f"{name} needs scores (n, C) and labels (n,) with n >= 1, got {scores.shape}, {labels.shape}")
+    if not np.isfinite(scores).all():
+        raise ValueError(f"{name}: scores must be finite")
+    return scores, labels
+
+
+def tempered_brier(scores: np.ndarray, labels: np.ndarray, temperature: float) -> float:
+    """Mean Brier score ``sum_c (p_c - [c = y])^2`` of ``softmax(scores (n, C) / T)`` against ``labels`` ``(n,)``."""
+    p = softmax(np.asarray(scores, dtype=np.float64) / temperature)
+    p[np.arange(len(labels)), labels] -= 1.0
+    return float((p * p).sum(axis=1).mean())
+
+
+def fit_temperature_brier(scores: np.ndarray, labels: np.ndarray, iterations: int = 60) -> float:
+    """The temperature in [0.05, 100] minimizing :func:`tempered_brier` (golden-section search in log T).
+
+    The Brier score is proper and bin-free like the NLL but bounded per frame, so a few
+    confidently wrong frames weigh less than under the NLL.
+    """
+    scores, labels = _checked(scores, labels, "fit_temperature_brier")
+    return _golden_log_t(lambda t: tempered_brier(scores, labels, t), iterations)
+
+
+def fit_temperature_match(scores: np.ndarray, labels: np.ndarray, iterations: int = 60) -> float:
+    """The temperature in [0.05, 100] at which the mean top probability of ``softmax(scores (n, C) / T)``
+    equals the accuracy of ``scores`` on ``labels`` ``(n,)`` (bisection in log T).
+
+    The mean top probability falls monotonically as T grows (from 1 towards 1/C) and the
+    accuracy does not depend on T, so the root is unique; an accuracy outside the reachable
+    range gives the nearer end of [0.05, 100]. Bin-free, it targets mean confidence - accuracy
+    directly and ignores how confidence is spread over frames.
+    """
+    scores, labels = _checked(scores, labels, "fit_temperature_match")
+    accuracy = float((scores.argmax(axis=1) == labels).mean())
+    lo, hi = LOG_T_RANGE
+    for _ in range(iterations):
+        mid = (lo + hi) / 2
+        if softmax(scores / math.exp(mid)).max(axis=1).mean() > accuracy:
+            lo = mid  # still overconfident: a higher temperature
+        else:
+            hi = mid
+    return float(math.exp((lo + hi) / 2))
+
+
 #: temperature objectives by name (benchmarks/bench_calibration.py compares them)
-FITS = {"nll": fit_temperature, "ece": fit_temperature_ece}
+FITS = {"nll": fit_temperature, "ece": fit_temperature_ece, "brier": fit_temperature_brier,
+        "match": fit_temperature_match}
 
 
 def _no_calibration_frames(how: str) -> ValueError:
