@@ -180,7 +180,7 @@ class Preprocess(nn.Module):
         self.register_buffer("blur_cols_t", reflect101_blur_matrix(FRAME_SHAPE[1]).t().contiguous(), persistent=False)
         levels = torch.arange(256, dtype=torch.float64)
         self.register_buffer("otsu_moments", torch.stack([torch.ones_like(levels), levels]).view(2, 1, 256), persistent=False)
-        self.register_buffer("pixel_ones", torch.ones(NUM_PIXELS, dtype=torch.float64), persistent=False)
+        self.register_buffer("pixel_count", torch.full((1,), float(NUM_PIXELS), dtype=torch.float64), persistent=False)
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
         if frames.dtype != torch.uint8:
@@ -199,8 +199,9 @@ class Preprocess(nn.Module):
         them (tests/test_preprocess.py) in a fraction of their tensor operations: grayscale (16
         pixels per matmul row, :data:`GRAY_BLOCK`) and blur as float32 matmuls of integers (exact)
         with the scale of the rounding shift folded in and the ``+ 0.5`` of ``floor(v + 0.5)`` (the
-        rounding) added by ``addmm`` / ``baddbmm``, the last floor as the integer cast (the values
-        are positive), the histogram by one ``bincount``, both cumulative sums
+        rounding) added by ``addmm`` / ``baddbmm``, the last floor as the int32 cast (the values
+        are positive), the histogram by one unweighted ``bincount`` (int64 counts, divided by the
+        float64 pixel count into float64 frequencies in the same op), both cumulative sums
         of Otsu in one ``cumsum`` over ``(2, batch, 256)`` and the between-class variance in float64
         with the operations of :func:`otsu_threshold` at every valid threshold. Two shortcuts that
         change no result: ``min(q1, q2) >= eps`` is the whole validity test (with ``q2 = 1 - q1``
@@ -211,24 +212,24 @@ class Preprocess(nn.Module):
         gray = torch.floor(torch.addmm(self.round_half, x, self.gray_block)).view(batch * 45, 80)
         cols = torch.mm(gray, self.blur_cols_t)  # (B * 45, 80)
         # the casts floor: the values are >= 0.5, truncation rounds down; explicit sizes: also for an empty batch
-        if batch == 1:
-            flat = torch.addmm(self.round_half, self.blur_rows, cols).to(torch.int64).view(1, 3600)
-            hist = torch.bincount(flat.view(3600), self.pixel_ones, 256)  # (256,) float64 counts
+        if batch == 1:  # int32 levels (a cheaper cast than int64), counted without weights
+            flat = torch.addmm(self.round_half, self.blur_rows, cols).to(torch.int32).view(3600)  # (3600,): `> threshold (1, 1)` gives (1, 3600)
+            hist = torch.bincount(flat, None, 256)  # (256,) int64 counts
         else:  # baddbmm (a broadcast matmul + 0.5 is several times slower), int32 halves the passes' bytes
             rows = torch.baddbmm(self.round_half.view(1, 1, 1), self.blur_rows.expand(batch, 45, 45), cols.view(batch, 45, 80))
             flat32 = rows.to(torch.int32).view(batch, 3600)
             bins = flat32 + torch.arange(batch, dtype=torch.int32, device=frames.device).view(batch, 1) * 256
-            hist = torch.bincount(bins.view(-1), None, batch * 256).view(batch, 256).to(torch.float64)  # one bincount over frame-offset bins
+            hist = torch.bincount(bins.view(-1), None, batch * 256).view(batch, 256)  # one bincount over frame-offset bins
             flat = flat32
-        moments = torch.cumsum((hist / 3600.0) * self.otsu_moments, dim=2)  # (2, B, 256): p and p * level, summed (hist (256,) broadcasts as B = 1)
+        # (2, B, 256): p and p * level, summed (hist (256,) broadcasts as B = 1); int64 counts / a float64
+        # (1,) tensor is float64 (as hist.double() / 3600.0, the conversion of the counts is exact) in one op
+        moments = torch.cumsum((hist / self.pixel_count) * self.otsu_moments, dim=2)
         q1 = moments[0]
         m1 = moments[1]
         q2 = torch.rsub(q1, 1.0)
         d = m1 / q1 - (m1.narrow(1, 255, 1) - m1) / q2
         sigma = torch.where(torch.minimum(q1, q2) >= 1.1920928955078125e-07, q1 * q2 * (d * d), 0.0)  # FLT_EPSILON, as OpenCV
-        threshold = torch.argmax(sigma, dim=1, keepdim=True)
-        if batch != 1:
-            threshold = threshold.to(torch.int32)  # the batch's levels are int32
+        threshold = torch.argmax(sigma, dim=1, keepdim=True).to(torch.int32)  # the levels are int32
         return (flat > threshold).to(torch.int64)
 
     def extra_repr(self) -> str:
