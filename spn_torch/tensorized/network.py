@@ -273,17 +273,13 @@ class TensorizedSPN(nn.Module):
         and the log, values slot-major ``(slots, batch, K)`` (the layout ``bmm`` reads)."""
         f = self.frozen_fused
         batch = levels.shape[0]
-        if batch == 1:  # a flat gather and one addmv: the cheapest kernels for a single frame
-            codes = levels.reshape(-1).index_select(0, f[0]).view(-1, self.fused_patch)
-            rows = torch.addmv(f[2], codes, f[1])  # (slots_0,): the table row of every stage-0 slot
-            bags = f[3]
-        else:
-            codes = levels.reshape(batch, self.num_pixels).index_select(1, f[0]).view(batch, -1, self.fused_patch)
-            rows = torch.matmul(codes, f[1]).add_(f[2]).view(-1)  # (batch * slots_0,)
-            bags = torch.arange(batch * self.fused_slots[1], device=rows.device) * self.fused_bags[0]
+        if batch == 1:
+            return self._fused_single(levels)
+        codes = levels.reshape(batch, self.num_pixels).index_select(1, f[0]).view(batch, -1, self.fused_patch)
+        rows = torch.matmul(codes, f[1]).add_(f[2]).view(-1)  # (batch * slots_0,)
+        bags = torch.arange(batch * self.fused_slots[1], device=rows.device) * self.fused_bags[0]
         x = torch.embedding_bag(f[4], rows, bags, False, 0)[0]  # mode 0: sum
-        # slot-major (slots, batch, K); for one frame the same memory, a view
-        x = x.view(self.fused_slots[1], 1, -1) if batch == 1 else x.view(batch, self.fused_slots[1], -1).transpose(0, 1)
+        x = x.view(batch, self.fused_slots[1], -1).transpose(0, 1)  # slot-major (slots, batch, K)
         for i in range(1, self.num_stages):
             w = f[4 + i]
             m = x.amax(dim=2, keepdim=True)
@@ -293,6 +289,25 @@ class TensorizedSPN(nn.Module):
             if self.fused_bags[i] > 1:  # the product above (one child: nothing to multiply)
                 x = x.view(self.fused_slots[i + 1], self.fused_bags[i], batch, -1).sum(1)
         return x.view(batch, self.num_classes)
+
+    def _fused_single(self, levels: Tensor) -> Tensor:
+        """:meth:`_fused_class_values` of one frame ``(1, H, W)`` -> ``(1, C)``: the same tables and
+        operations on 2-D values ``(slots, K)``: a flat gather and one ``addmv`` for the table rows,
+        ``mm`` for a shared stage and ``bmm`` on a unit axis for a per-slot one (the cheapest kernels
+        for one frame; ``matmul`` on 3-D values reshapes and dispatches twice)."""
+        f = self.frozen_fused
+        codes = levels.reshape(-1).index_select(0, f[0]).view(-1, self.fused_patch)
+        rows = torch.addmv(f[2], codes, f[1])  # (slots_0,): the table row of every stage-0 slot
+        x = torch.embedding_bag(f[4], rows, f[3], False, 0)[0]  # (slots_1, K), mode 0: sum
+        for i in range(1, self.num_stages):
+            w = f[4 + i]
+            m = x.amax(dim=1, keepdim=True)
+            e = x.sub_(m).exp_()
+            y = torch.mm(e, w) if w.dim() == 2 else torch.bmm(e.unsqueeze(1), w).squeeze(1)
+            x = y.log_().add_(m)
+            if self.fused_bags[i] > 1:
+                x = x.view(self.fused_slots[i + 1], self.fused_bags[i], -1).sum(1)
+        return x.view(1, self.num_classes)
 
     def joint_from_levels(self, levels: Tensor, missing: Optional[Tensor], semiring: Semiring) -> Tensor:
         """log P(x, y = c) ``(batch, C)`` from pixel levels ``(batch, H, W)`` (``missing`` summed out,
