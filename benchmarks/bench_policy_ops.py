@@ -8,6 +8,7 @@ not matter for latency: the data initialisation from a few rendered frames) behi
 ``preprocess=binarize``, exports it like ``train.py`` does (``export_policy``: frozen, scripted)
 and times, on one thread, single-frame calls of: the whole policy (``forward``), preprocessing
 alone (``policy.preprocess``) and the network alone (``policy.spn.class_scores_from_levels``),
+the whole policy also frozen as the robot's loader runs it (``deploy.runtime.frozen_copy``),
 plus the number of aten operations per call (``torch.autograd.profiler``, top-level ops only).
 
 ``--against`` loads other ``policy.pt`` files (e.g. one saved with ``--save`` from an older
@@ -71,8 +72,12 @@ def build_cnn(path: Path) -> torch.jit.ScriptModule:
 
 
 def parts(mod: torch.jit.ScriptModule, frame: torch.Tensor) -> dict:
-    """The callables to time: whole policy, preprocessing, network (SPN policies only)."""
-    out = {"policy": lambda: mod(frame), "preprocess": lambda: mod.preprocess(frame)}
+    """The callables to time: whole policy, the same frozen as ``deploy.runtime`` runs it
+    (:func:`deploy.runtime.frozen_copy`), preprocessing, network (SPN policies only)."""
+    from deploy.runtime import frozen_copy
+
+    frozen = frozen_copy(mod)
+    out = {"policy": lambda: mod(frame), "policy, frozen": lambda: frozen(frame), "preprocess": lambda: mod.preprocess(frame)}
     if hasattr(mod, "spn"):
         levels = mod.preprocess(frame).view(1, 45, 80)
         out["network"] = lambda: mod.spn.class_scores_from_levels(levels, None)

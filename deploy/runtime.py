@@ -24,12 +24,37 @@ class Policy(Protocol):
     def predict(self, frames: np.ndarray) -> np.ndarray: ...
 
 
+def frozen_copy(module: Any) -> Any:
+    """A frozen copy (``torch.jit.freeze``) of a scripted policy for the per-frame calls: its
+    parameters, buffers and attributes become constants of ``forward`` and
+    ``probs_and_evidence`` (kept when present), which saves the interpreter's attribute and list
+    look-ups (about 5 % of a single frame of the default policy, docs/benchmarks.md). Numerics
+    are untouched (``optimize_numerics=False``). A module that cannot be frozen (e.g. an
+    archive from an older torch) is returned as it is."""
+    import warnings
+
+    import torch
+
+    preserved = [name for name in ("probs_and_evidence",) if hasattr(module, name)]
+    try:
+        with warnings.catch_warnings():  # torch 2.x marks TorchScript freezing deprecated; it still works
+            warnings.simplefilter("ignore", DeprecationWarning)
+            return torch.jit.freeze(module, preserved_attrs=preserved, optimize_numerics=False)
+    except (RuntimeError, AttributeError, TypeError):
+        return module
+
+
 class TorchPolicy:
-    """A TorchScript ``policy.pt``; ``predict`` runs it under ``torch.inference_mode``."""
+    """A TorchScript ``policy.pt``; ``predict`` runs it under ``torch.inference_mode``.
+
+    ``module`` is the loaded script module (metadata, every exported method); the per-frame
+    calls (``predict``, ``predict_with_evidence``) run :func:`frozen_copy` of it (``frozen=False``:
+    the module itself).
+    """
 
     runtime = "torch"
 
-    def __init__(self, module: Any, metadata: dict, threads: int | None = None) -> None:
+    def __init__(self, module: Any, metadata: dict, threads: int | None = None, frozen: bool = True) -> None:
         import torch
 
         self._torch = torch
@@ -38,21 +63,22 @@ class TorchPolicy:
         self.has_evidence = hasattr(module, "probs_and_evidence")  # SPN policies give log P(frame)
         if threads:
             torch.set_num_threads(threads)
+        self._run = frozen_copy(module) if frozen else module
 
     def predict(self, frames: np.ndarray) -> np.ndarray:
         """``(batch, 45, 80, 3)`` uint8 -> ``(batch, 3)`` float32 probabilities."""
         torch = self._torch
         with torch.inference_mode():
-            out = self.module(torch.from_numpy(np.ascontiguousarray(frames, dtype=np.uint8)))
+            out = self._run(torch.from_numpy(np.ascontiguousarray(frames, dtype=np.uint8)))
         return out.detach().cpu().numpy()
 
     def predict_with_evidence(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Probabilities and, for SPN policies, log P(frame) ``(batch,)`` from one pass (else None)."""
-        if not hasattr(self.module, "probs_and_evidence"):
+        if not self.has_evidence:
             return self.predict(frames), None
         torch = self._torch
         with torch.inference_mode():
-            probs, log_px = self.module.probs_and_evidence(torch.from_numpy(np.ascontiguousarray(frames, dtype=np.uint8)))
+            probs, log_px = self._run.probs_and_evidence(torch.from_numpy(np.ascontiguousarray(frames, dtype=np.uint8)))
         return probs.cpu().numpy(), log_px.cpu().numpy()
 
 
