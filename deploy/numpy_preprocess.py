@@ -141,6 +141,31 @@ def _blurred_gray(frames: np.ndarray, legacy_gray: bool) -> np.ndarray:
     return (np.matmul(blur_rows, cols) + np.float32(0.5)).astype(np.int64)  # values >= 0.5: the cast floors
 
 
+_OTSU_MOMENTS = np.stack([np.ones(256), np.arange(256, dtype=np.float64)])[:, None, :]  # (2, 1, 256): 1, level
+
+
+def _binarize_levels(blurred: np.ndarray) -> np.ndarray:
+    """``blurred > otsu_threshold(blurred)`` as int64 ``(batch, pixels)`` from int64 ``(batch, ...)``
+    in few numpy calls: an unweighted ``bincount`` per frame (one with frame offsets for a batch),
+    both cumulative sums in one ``cumsum`` over ``(2, batch, 256)``, and the between-class
+    variance with the operations of :func:`otsu_threshold` at every valid threshold, so the
+    thresholds are the same (as in ``spn_torch.lane.preprocess``: ``min(q1, q2) >= eps`` is the
+    whole validity test, the divisions run unguarded and ``where`` discards the invalid bins)."""
+    flat = _flat(blurred)
+    b, n = flat.shape
+    if b == 1:
+        hist = np.bincount(flat[0], minlength=256)[None, :]
+    else:
+        offsets = (np.arange(b, dtype=np.int64) * 256)[:, None]
+        hist = np.bincount((flat + offsets).ravel(), minlength=256 * b).reshape(b, 256)
+    q1, m1 = np.cumsum((hist / float(n)) * _OTSU_MOMENTS, axis=2)  # (b, 256) each
+    q2 = 1.0 - q1
+    with np.errstate(divide="ignore", invalid="ignore"):  # empty classes: discarded below
+        d = m1 / q1 - (m1[:, 255:] - m1) / q2
+        sigma = np.where(np.minimum(q1, q2) >= 1.1920928955078125e-07, q1 * q2 * (d * d), 0.0)
+    return (flat > np.argmax(sigma, axis=1)[:, None]).astype(np.int64)
+
+
 def preprocess(frames: np.ndarray, method: str, legacy_gray: bool = False) -> np.ndarray:
     """uint8 ``(batch, 45, 80, 3)`` BGR frames -> int64 ``(batch, 3600)`` levels of ``method``."""
     kind, bits, equalize = parse_method(method)
@@ -150,8 +175,7 @@ def preprocess(frames: np.ndarray, method: str, legacy_gray: bool = False) -> np
     if frames.ndim != 4 or frames.shape[1:] != INPUT_SHAPE:
         raise ValueError(f"preprocess expects frames of shape (batch, 45, 80, 3) BGR, got {frames.shape}")
     if kind == "binarize":
-        blurred = _blurred_gray(frames, legacy_gray)  # = gaussian_blur5(to_gray(frames, legacy_gray))
-        out = (blurred > otsu_threshold(blurred)[:, None, None]).astype(np.int64)
+        out = _binarize_levels(_blurred_gray(frames, legacy_gray))  # _blurred_gray = gaussian_blur5(to_gray(frames))
     else:
         gray = to_gray(frames, legacy_gray)
         if equalize:
