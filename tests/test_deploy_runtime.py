@@ -109,3 +109,30 @@ def test_parity_with_the_real_exporter(tmp_path: Path) -> None:
     assert a.metadata == b.metadata
     x = frames()
     np.testing.assert_allclose(b.predict(x), a.predict(x), atol=1e-5)
+
+
+def test_torch_runtime_runs_a_frozen_copy(tmp_path: Path) -> None:
+    """load_policy freezes the default (tensorized, binarize) policy for its per-frame calls: the
+    same probabilities and evidence as the scripted module, one frame and a batch, while
+    ``module`` keeps the metadata attribute and every exported method."""
+    from deploy.runtime import TorchPolicy
+    from spn_torch.lane.policy import TensorizedPolicy, export_policy
+    from spn_torch.lane.policy import policy_metadata as lane_metadata
+    from spn_torch.lane.preprocess import Preprocess
+    from spn_torch.tensorized.build import build_convspn
+    from spn_torch.tensorized.config import ConvSPNConfig
+
+    pre = Preprocess("binarize")
+    cfg = ConvSPNConfig(components=3, channels=(4, 4), patches=((2, 2), (2, 2), (12, 20)), shared_stages=1, init_noise=1.0)
+    spn = build_convspn(cfg, 45, 80, 2, 3, seed=4)
+    pt, _ = export_policy(TensorizedPolicy(pre, spn, lane_metadata(pre, "spn", {})), tmp_path / "policy.pt", write_arrays=False)
+    frozen = load_policy(pt)
+    plain = TorchPolicy(frozen.module, frozen.metadata, frozen=False)
+    assert frozen._run is not frozen.module and plain._run is plain.module
+    assert hasattr(frozen.module, "metadata") and hasattr(frozen.module, "log_evidence") and frozen.has_evidence
+    x = frames()
+    for batch in (x[:1], x[5:6], x):
+        np.testing.assert_array_equal(frozen.predict(batch), plain.predict(batch))
+        (p1, e1), (p2, e2) = frozen.predict_with_evidence(batch), plain.predict_with_evidence(batch)
+        np.testing.assert_array_equal(p1, p2)
+        np.testing.assert_array_equal(e1, e2)

@@ -206,7 +206,9 @@ class Preprocess(nn.Module):
         with the operations of :func:`otsu_threshold` at every valid threshold. Two shortcuts that
         change no result: ``min(q1, q2) >= eps`` is the whole validity test (with ``q2 = 1 - q1``
         it implies ``max(q1, q2) <= 1 - eps``: ``1 - q1`` is exact for ``q1 >= 0.5`` and rounding is
-        monotone), and the divisions run unguarded because ``where`` discards the invalid bins."""
+        monotone), and the divisions run unguarded because ``where`` discards the invalid bins; the
+        second division and the difference are one ``addcdiv`` (``a + (-1) * b / c``: the same two
+        roundings as ``a - b / c``)."""
         batch = frames.shape[0]
         x = frames.to(torch.float32).view(batch * 225, 48)  # 225 = 3600 / GRAY_BLOCK
         gray = torch.floor(torch.addmm(self.round_half, x, self.gray_block)).view(batch * 45, 80)
@@ -227,7 +229,7 @@ class Preprocess(nn.Module):
         q1 = moments[0]
         m1 = moments[1]
         q2 = torch.rsub(q1, 1.0)
-        d = m1 / q1 - (m1.narrow(1, 255, 1) - m1) / q2
+        d = torch.addcdiv(m1 / q1, m1.narrow(1, 255, 1) - m1, q2, value=-1.0)  # m1 / q1 - (mT - m1) / q2, the same rounding
         sigma = torch.where(torch.minimum(q1, q2) >= 1.1920928955078125e-07, q1 * q2 * (d * d), 0.0)  # FLT_EPSILON, as OpenCV
         threshold = torch.argmax(sigma, dim=1, keepdim=True).to(torch.int32)  # the levels are int32
         return (flat > threshold).to(torch.int64)

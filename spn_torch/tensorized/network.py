@@ -307,7 +307,7 @@ class TensorizedSPN(nn.Module):
             x = y.log_().add_(m)
             if self.fused_bags[i] > 1:
                 x = x.view(self.fused_slots[i + 1], self.fused_bags[i], -1).sum(1)
-        return x.view(1, self.num_classes)
+        return x  # (1, C): the top product leaves one slot
 
     def joint_from_levels(self, levels: Tensor, missing: Optional[Tensor], semiring: Semiring) -> Tensor:
         """log P(x, y = c) ``(batch, C)`` from pixel levels ``(batch, H, W)`` (``missing`` summed out,
