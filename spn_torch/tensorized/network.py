@@ -292,22 +292,28 @@ class TensorizedSPN(nn.Module):
 
     def _fused_single(self, levels: Tensor) -> Tensor:
         """:meth:`_fused_class_values` of one frame ``(1, H, W)`` -> ``(1, C)``: the same tables and
-        operations on 2-D values ``(slots, K)``: a flat gather and one ``addmv`` for the table rows,
-        ``mm`` for a shared stage and ``bmm`` on a unit axis for a per-slot one (the cheapest kernels
-        for one frame; ``matmul`` on 3-D values reshapes and dispatches twice)."""
+        operations on values ``(slots, K)`` for a shared stage (``mm``) and ``(slots, 1, K)`` for a
+        per-slot one (``bmm``), each product's ``view`` giving the shape the stage above reads (a
+        flat gather and one ``addmv`` for the table rows: the fewest and cheapest kernels for one
+        frame; ``matmul`` on 3-D values reshapes and dispatches twice)."""
         f = self.frozen_fused
         codes = levels.reshape(-1).index_select(0, f[0]).view(-1, self.fused_patch)
         rows = torch.addmv(f[2], codes, f[1])  # (slots_0,): the table row of every stage-0 slot
         x = torch.embedding_bag(f[4], rows, f[3], False, 0)[0]  # (slots_1, K), mode 0: sum
         for i in range(1, self.num_stages):
             w = f[4 + i]
-            m = x.amax(dim=1, keepdim=True)
+            if w.dim() != x.dim():  # only where no product above shaped the values (stage 1, unit bags)
+                x = x.unsqueeze(1) if w.dim() == 3 else x.squeeze(1)
+            m = x.amax(dim=-1, keepdim=True)
             e = x.sub_(m).exp_()
-            y = torch.mm(e, w) if w.dim() == 2 else torch.bmm(e.unsqueeze(1), w).squeeze(1)
+            y = torch.mm(e, w) if w.dim() == 2 else torch.bmm(e, w)
             x = y.log_().add_(m)
             if self.fused_bags[i] > 1:
-                x = x.view(self.fused_slots[i + 1], self.fused_bags[i], -1).sum(1)
-        return x  # (1, C): the top product leaves one slot
+                if i + 1 < self.num_stages and f[5 + i].dim() == 3:  # a per-slot stage above: (slots, 1, K)
+                    x = x.view(self.fused_slots[i + 1], self.fused_bags[i], 1, -1).sum(1)
+                else:
+                    x = x.view(self.fused_slots[i + 1], self.fused_bags[i], -1).sum(1)
+        return x.view(1, self.num_classes)  # (1, C) (a view of (1, 1, C) after a last per-slot stage)
 
     def joint_from_levels(self, levels: Tensor, missing: Optional[Tensor], semiring: Semiring) -> Tensor:
         """log P(x, y = c) ``(batch, C)`` from pixel levels ``(batch, H, W)`` (``missing`` summed out,
