@@ -208,7 +208,10 @@ class Preprocess(nn.Module):
         it implies ``max(q1, q2) <= 1 - eps``: ``1 - q1`` is exact for ``q1 >= 0.5`` and rounding is
         monotone), and the divisions run unguarded because ``where`` discards the invalid bins; the
         second division and the difference are one ``addcdiv`` (``a + (-1) * b / c``: the same two
-        roundings as ``a - b / c``)."""
+        roundings as ``a - b / c``). On 3600 pixels ``q1 * q2 >= eps`` is the same validity test
+        (q1 and q2 lie within rounding, ~1e-13, of multiples of 1 / 3600: both at least that gives
+        a product above 2.7e-4, either one near 0 a product below 1e-12), so the variance's own
+        product ``q1 * q2`` serves it."""
         batch = frames.shape[0]
         x = frames.to(torch.float32).view(batch * 225, 48)  # 225 = 3600 / GRAY_BLOCK
         gray = torch.floor(torch.addmm(self.round_half, x, self.gray_block)).view(batch * 45, 80)
@@ -226,11 +229,11 @@ class Preprocess(nn.Module):
         # (2, B, 256): p and p * level, summed (hist (256,) broadcasts as B = 1); int64 counts / a float64
         # (1,) tensor is float64 (as hist.double() / 3600.0, the conversion of the counts is exact) in one op
         moments = torch.cumsum((hist / self.pixel_count) * self.otsu_moments, dim=2)
-        q1 = moments[0]
-        m1 = moments[1]
+        q1, m1 = torch.unbind(moments, 0)
         q2 = torch.rsub(q1, 1.0)
         d = torch.addcdiv(m1 / q1, m1.narrow(1, 255, 1) - m1, q2, value=-1.0)  # m1 / q1 - (mT - m1) / q2, the same rounding
-        sigma = torch.where(torch.minimum(q1, q2) >= 1.1920928955078125e-07, q1 * q2 * (d * d), 0.0)  # FLT_EPSILON, as OpenCV
+        qq = q1 * q2
+        sigma = torch.where(qq >= 1.1920928955078125e-07, qq * (d * d), 0.0)  # FLT_EPSILON, as OpenCV (see the docstring)
         threshold = torch.argmax(sigma, dim=1, keepdim=True).to(torch.int32)  # the levels are int32
         return (flat > threshold).to(torch.int64)
 
