@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from deploy.spec import ACTIONS
+from deploy.runtime import frozen_copy
 from spn_torch.lane.augment import augment_config, augment_frames
 from spn_torch.lane.config_check import check_config as check_config_keys
 from spn_torch.lane.baselines import NETS
@@ -45,12 +46,13 @@ def preprocess_frames(pre: Preprocess, frames: np.ndarray, batch: int = 2048) ->
 
 
 def measure_latency(policy: torch.nn.Module, frame: np.ndarray, repeats: int, progress: bool = False) -> float:
-    """Median milliseconds per single-frame call of the scripted ``policy`` on one thread
-    (``progress``: a bar over the calls when they take more than a second)."""
+    """Median milliseconds per single-frame call of the scripted ``policy`` on one thread, run as
+    the robot's runtime runs it (:func:`deploy.runtime.frozen_copy`; ``progress``: a bar over the
+    calls when they take more than a second)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        scripted = torch.jit.script(policy.eval())
+        scripted = frozen_copy(torch.jit.script(policy.eval()))
         x = torch.from_numpy(np.ascontiguousarray(frame[None]))
         times = []
         with torch.inference_mode():
