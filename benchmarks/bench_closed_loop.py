@@ -1,14 +1,17 @@
 """Issue 12's driving targets for one trained policy: whole laps in the closed-loop simulator.
 
     python benchmarks/bench_closed_loop.py RUN_DIR [--seeds 5] [--heldout-seeds 20] \
-        [--latencies pi3 0.3] [--kinds blocks polygon] [--out bench_closed_loop.json]
+        [--latencies pi3 0.3] [--kinds blocks polygon] [--heldout-first 0] [--skip-paper] \
+        [--out bench_closed_loop.json]
 
 ``RUN_DIR`` is a training run folder (``policy.pt`` + ``metrics.json``; the device ``pi3``
 scales the ``ms_per_frame`` measured there). For each latency (``pi3``, another device file of
 ``configs/device/`` or a fixed number of seconds): one whole lap of each paper track per
 simulation seed ``0 .. seeds-1`` from the track's start, then one lap of each held-out
-procedural track ``KIND:SEED`` for ``SEED`` in ``0 .. heldout-seeds-1`` (evaluation seeds, never
-used for tuning; see ``spn_torch.lane.closed_loop.TUNING_SEEDS``). Prints one line per
+procedural track ``KIND:SEED`` for ``SEED`` in ``heldout-first .. heldout-first + heldout-seeds - 1``.
+Seeds below ``spn_torch.lane.closed_loop.TUNING_SEEDS`` (1000) are evaluation tracks, never
+used for tuning: tune with ``--heldout-first 1000`` (and ``--skip-paper``, since the paper
+tracks are reported targets). Prints one line per
 latency and group and a markdown table; writes every run's record to ``--out``.
 """
 
@@ -23,6 +26,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from spn_torch.lane.closed_loop import ClosedLoopConfig, DeviceConfig, evaluate, load_device  # noqa: E402
+from spn_torch.lane.sim_tracks import PAPER_TRACKS  # noqa: E402
 
 
 def device_of(spec: str) -> DeviceConfig:
@@ -39,6 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--seeds", type=int, default=5, help="simulation seeds per paper track")
     ap.add_argument("--heldout-seeds", type=int, default=20, help="procedural tracks per kind")
+    ap.add_argument("--heldout-first", type=int, default=0,
+                    help="first held-out seed (>= 1000: tuning tracks; below: evaluation tracks)")
+    ap.add_argument("--skip-paper", action="store_true", help="drive only the held-out tracks")
     ap.add_argument("--kinds", nargs="+", default=["blocks", "polygon"])
     ap.add_argument("--latencies", nargs="+", default=["pi3", "0.3"])
     ap.add_argument("--timeout", type=float, default=3600.0, help="wall-clock limit per evaluation (s)")
@@ -50,9 +57,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.run_dir}: needs policy.pt and metrics.json (a training run folder)", file=sys.stderr)
         return 2
     ms = float(json.loads(metrics_path.read_text())["ms_per_frame"])
-    paper = ClosedLoopConfig(heldout_kinds=(), seeds=tuple(range(args.seeds)), distance_m=None, laps=1,
+    if args.heldout_first < 0:
+        print(f"--heldout-first must be >= 0, got {args.heldout_first}", file=sys.stderr)
+        return 2
+    paper = ClosedLoopConfig(tracks=() if args.skip_paper else PAPER_TRACKS, heldout_kinds=(), seeds=tuple(range(args.seeds)), distance_m=None, laps=1,
                              start="zero", timeout_s=args.timeout)
-    heldout = ClosedLoopConfig(tracks=(), heldout_kinds=tuple(args.kinds), heldout_seeds=tuple(range(args.heldout_seeds)),
+    heldout = ClosedLoopConfig(tracks=(), heldout_kinds=tuple(args.kinds), heldout_seeds=tuple(range(args.heldout_first, args.heldout_first + args.heldout_seeds)),
                                seeds=(0,), distance_m=None, laps=1, heldout_start="zero", timeout_s=args.timeout)
     results, rows = {}, []
     for spec in args.latencies:

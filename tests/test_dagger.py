@@ -29,6 +29,13 @@ def test_training_tracks_are_the_runs_own():
     for a, b in zip(tracks, info["tracks"]):
         assert np.array_equal(a.centerline, b.centerline) and a.lane_width == b.lane_width
     assert np.array_equal(load_lane_data(DATA).train_frames, frames)  # the same seeding as the data loader
+    # the main job's world: a crossing track first, stratified kinds -- DAgger re-draws the same tracks
+    world = {"lane_width_m": [0.3, 0.4], "crossing_tracks": 1, "stratified_kinds": 1}
+    tracks = training_tracks({**DATA, "tracks": 3, "world": world})
+    *_, info = make_dataset(3, seed=3 * 4 + 1, n_tracks=3, world=world, return_info=True)
+    assert [t.name for t in tracks][0] == "crossing"
+    for a, b in zip(tracks, info["tracks"]):
+        assert np.array_equal(a.centerline, b.centerline) and a.lane_width == b.lane_width
     with pytest.raises(ValueError, match="dagger.tracks=train needs data=synthetic"):
         training_tracks({"source": "npy", "dir": "/x"})
 

@@ -18,7 +18,7 @@ from spn_torch.lane.world.constants import LEFT, RIGHT, UP
 from spn_torch.lane.world.dataset import make_dataset
 from spn_torch.lane.world.expert import expert_actions
 from spn_torch.lane.world.procedural import CROSSING_KINDS, KINDS, procedural_track
-from spn_torch.lane.world.sampling import world_poses
+from spn_torch.lane.world.sampling import corner_arc_lengths, sample_track, split_kinds, split_tracks, world_poses
 from spn_torch.lane.world.shapes import square_track
 from spn_torch.lane.world.track import Track
 from spn_torch.lane.world.track_checks import TrackError, check_track, crossing_points
@@ -55,11 +55,13 @@ CONTEXT = {
     "crossing_angle_deg": {"track_kinds": {"crossing": 1}},
     "crossing_focus": {"track_kinds": {"crossing": 1}},
     "crossing_focus_m": {"track_kinds": {"crossing": 1}, "crossing_focus": 1.0},
+    "corner_focus": {"track_kinds": {"blocks": 1}, "sharp_corner_prob": 1.0},
+    "corner_focus_m": {"track_kinds": {"blocks": 1}, "sharp_corner_prob": 1.0, "corner_focus": 1.0},
     "expert_lookahead_m": {"rollout_prob": 1.0},  # moves the rollouts; its labels: test_rollout_poses...
 }
 TRACK_FIELDS = [k for k, s in FIELDS.items() if s.per == "track"]
 # act on procedural (crossing) tracks only
-DRAWN_TRACK_FIELDS = TRACK_FIELDS + ["crossing_focus", "crossing_focus_m", "crossing_tracks"]
+DRAWN_TRACK_FIELDS = TRACK_FIELDS + ["crossing_focus", "crossing_focus_m", "crossing_tracks", "stratified_kinds"]
 
 
 def _ends(name: str) -> tuple:
@@ -78,14 +80,14 @@ def _ends(name: str) -> tuple:
         hi = 180.0  # 360 is 0 again
     if name == "crossing_angle_deg":
         lo, hi = 60.0, 120.0  # narrower crossings bring the branches' lanes together for longer
-    if name == "crossing_tracks":
-        hi = 1  # _frames draws one track
+    if name in ("crossing_tracks", "stratified_kinds"):
+        hi = 1  # _frames draws one track (crossing_tracks) or a few
     return lo, hi
 
 
-def _frames(world: dict, track: Track | None) -> np.ndarray:
+def _frames(world: dict, track: Track | None, n_tracks: int = 1) -> np.ndarray:
     if track is None:
-        return make_dataset(3, seed=3, n_tracks=1, world=world)[0]
+        return make_dataset(3, seed=3, n_tracks=n_tracks, world=world)[0]
     return make_dataset(3, seed=3, track=track, world=world)[0]
 
 
@@ -117,8 +119,9 @@ def test_each_world_parameter_changes_the_frames(name, small_track):
     base = dict(CONTEXT.get(name, {}))
     a, b = _ends(name)
     track = None if name in DRAWN_TRACK_FIELDS else small_track
-    fa = _frames({**base, name: a}, track)
-    fb = _frames({**base, name: b}, track)
+    n_tracks = 4 if name == "stratified_kinds" else 1  # for one track it is the independent draw
+    fa = _frames({**base, name: a}, track, n_tracks)
+    fb = _frames({**base, name: b}, track, n_tracks)
     assert not np.array_equal(fa, fb), f"{name}: {a} and {b} render the same frames"
 
 
@@ -282,3 +285,49 @@ def test_crossing_tracks_fixes_how_many_tracks_cross():
         make_dataset(2, seed=7, n_tracks=2, world={"crossing_tracks": 3})
     with pytest.raises(WorldConfigError, match=r"data\.world\.crossing_tracks: expected a whole number"):
         WorldConfig.from_mapping({"crossing_tracks": 0.5}, where="data.world")
+
+
+def test_stratified_kinds_follow_the_weights_within_one_track():
+    """``split_kinds`` draws each kind floor(n p) or ceil(n p) times, never a kind of weight 0,
+    and is deterministic for the generator; ``stratified_kinds: 1`` makes a split's tracks so."""
+    weights = (("smooth", 1.0), ("blocks", 2.0), ("polygon", 1.0), ("wavy", 1.0), ("crossing", 0.0))
+    p = {k: w / 5.0 for k, w in weights}
+    for n in (1, 3, 7, 8, 20):
+        for seed in range(40):
+            kinds = split_kinds(weights, n, np.random.default_rng(seed))
+            assert len(kinds) == n and "crossing" not in kinds
+            for k, pk in p.items():
+                assert math.floor(n * pk) <= kinds.count(k) <= math.ceil(n * pk), (n, seed, kinds)
+    assert split_kinds(weights, 7, np.random.default_rng(3)) == split_kinds(weights, 7, np.random.default_rng(3))
+    assert split_kinds(weights, 0, np.random.default_rng(3)) == []
+    world = WorldConfig.from_mapping({"crossing_tracks": 1, "stratified_kinds": 1})
+    for seed in range(4):
+        names = [t.name for t in split_tracks(np.random.default_rng(seed), 8, world)]
+        assert names[0] == "crossing" and names.count("blocks") in (2, 3) and "smooth" in names, names
+    # stratified_kinds: 0 keeps the independent draw (and so the library default's data)
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    a = split_tracks(rng_a, 4, DEFAULT)
+    b = [sample_track(rng_b, DEFAULT) for _ in range(4)]
+    assert all(np.array_equal(x.centerline, y.centerline) for x, y in zip(a, b))
+
+
+def test_corner_focus_draws_poses_near_sharp_turns():
+    """``corner_focus: 1`` puts every normal pose within ``corner_focus_m`` of a sharp turn (the
+    square's four corners); a track without sharp turns keeps its draws bit for bit."""
+    track = square_track()  # 2.4 m sides, corners at arc length 2.4 k
+    corners = corner_arc_lengths(track)
+    assert len(corners) and np.all(np.abs((corners + 1.2) % 2.4 - 1.2) < 0.2)  # all at the 4 corners
+    world = WorldConfig.from_mapping({"corner_focus": 1.0, "corner_focus_m": 0.3, "recovery_prob": 0.0,
+                                      "rollout_prob": 0.0})
+    poses, _, s = world_poses(track, 400, np.random.default_rng(2), world, return_s=True)
+    gap = np.abs((s + 1.2) % 2.4 - 1.2)  # distance (arc length) to the nearest corner
+    assert gap.max() <= 0.3 + 0.2 and np.mean(gap < 0.5) == 1.0
+    plain = WorldConfig.from_mapping({"recovery_prob": 0.0, "rollout_prob": 0.0})
+    _, _, s_plain = world_poses(track, 400, np.random.default_rng(2), plain, return_s=True)
+    assert np.mean(np.abs((s_plain + 1.2) % 2.4 - 1.2) > 0.5) > 0.4  # uniform: most poses far from a corner
+    oval = track_from_pieces({"name": "oval", "lane_width": 0.35, "band_width": 0.1, "pieces": [
+        {"straight": 0.3}, {"arc": 0.45, "angle": 180}, {"straight": 0.3}, {"arc": 0.45, "angle": 180}]})
+    assert len(corner_arc_lengths(oval)) == 0
+    a = world_poses(oval, 50, np.random.default_rng(3), dataclasses.replace(plain, corner_focus=1.0))
+    b = world_poses(oval, 50, np.random.default_rng(3), plain)
+    assert np.array_equal(a[0], b[0])

@@ -31,6 +31,7 @@ world:
   crossing_angle_deg: [60, 120]   # crossing tracks: angle between the two driving directions
   crossing_tracks: 1              # this many of each split's `tracks` are crossing tracks, the others drawn from track_kinds
                                   # (library default 0; 1 drove tuning crossings and corners better over seeds 0-2: docs/benchmarks.md, 'Default world')
+  stratified_kinds: 0              # 1: the other tracks' kinds follow track_kinds' weights within one track (systematic sampling)
   # markings (per frame)
   tape_prob: 0
   paper_value: [170, 250]
@@ -75,6 +76,8 @@ world:
   recovery_heading_deg: 45
   crossing_focus: 0.5       # crossing tracks: share of normal poses near a crossing (library default 0)
   crossing_focus_m: 1.0
+  corner_focus: 0           # share of normal poses (and rollout starts) near a sharp turn (library default 0)
+  corner_focus_m: 0.5
   # rollout poses: states of perturbed expert rollouts at the decision rate (corners, overshoots)
   rollout_prob: 0.5
   rollout_length_m: 2.0

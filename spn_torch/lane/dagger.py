@@ -40,7 +40,7 @@ from spn_torch.lane.sim import SimConfig, Simulation, load_sim_policy
 from spn_torch.lane.sim_tracks import load_track
 from spn_torch.lane.world.config import WorldConfig
 from spn_torch.lane.world.dataset import label_and_render
-from spn_torch.lane.world.sampling import sample_track
+from spn_torch.lane.world.sampling import split_tracks
 from spn_torch.lane.world.track import Track
 
 log = logging.getLogger(__name__)
@@ -88,13 +88,14 @@ class DaggerConfig:
 def training_tracks(data_cfg: Mapping[str, Any]) -> list[Track]:
     """The procedural tracks of the ``data=synthetic`` training split: the first draws of
     ``make_dataset(seed=3 * data.seed + 1, n_tracks=data.tracks, world=data.world)`` (the
-    seeding of :mod:`spn_torch.lane.datasets`; a test holds the two together)."""
+    seeding of :mod:`spn_torch.lane.datasets`, the same :func:`split_tracks`, crossing tracks
+    included; a test holds the two together)."""
     if data_cfg.get("source") != "synthetic":
         raise ValueError(f"dagger.tracks=train needs data=synthetic (data.source is {data_cfg.get('source')!r}); "
                          "give dagger.tracks a list of track names instead")
     world = WorldConfig.from_mapping(data_cfg.get("world"), where="data.world")
     rng = np.random.default_rng(int(data_cfg.get("seed", 0)) * 3 + 1)
-    return [sample_track(rng, world) for _ in range(int(data_cfg.get("tracks", 8)))]
+    return split_tracks(rng, int(data_cfg.get("tracks", 8)), world)
 
 
 def visited_poses(policy: str, tracks: Sequence[Track], latency: float, config: DaggerConfig,

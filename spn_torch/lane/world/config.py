@@ -84,6 +84,15 @@ class WorldConfig:
     crossing_tracks: int = _number(
         0, (0, 100), "split", "how many of each split's procedural tracks are crossing tracks (figure eights), "
         "whatever track_kinds says; the rest are drawn from track_kinds (at most data.tracks)", integer=True)
+    corner_focus: float = _number(
+        0.0, (0.0, 1.0), "track", "share of normal poses (and so of rollout starts) drawn near a sharp turn (the centreline "
+        "turns at least 45 degrees within 0.3 m: blocks / polygon corners, hairpins); tracks without one are unaffected")
+    corner_focus_m: float = _number(
+        0.5, (0.0, 3.0), "track", "how far before or after a sharp turn (arc length, m) corner_focus poses are drawn")
+    stratified_kinds: int = _number(
+        0, (0, 1), "split", "1: the kinds of a split's tracks drawn from track_kinds follow its weights as closely as "
+        "whole numbers allow (systematic sampling: each kind's count is within one of its expected count); "
+        "0: each track's kind is drawn independently", integer=True)
     # ----- markings -----------------------------------------------------------------
     tape_prob: float = _number(
         0.0, (0.0, 1.0), "frame", "share of frames whose markings are coloured tape instead of white paper")

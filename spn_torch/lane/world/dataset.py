@@ -9,11 +9,11 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from spn_torch.lane.world.camera import Camera
-from spn_torch.lane.world.config import WorldConfig, WorldConfigError
+from spn_torch.lane.world.config import WorldConfig
 from spn_torch.lane.world.constants import IMAGE_HEIGHT, IMAGE_WIDTH
 from spn_torch.lane.world.expert import expert_actions
 from spn_torch.lane.world.renderer import Renderer
-from spn_torch.lane.world.sampling import sample_appearance, sample_track, world_poses
+from spn_torch.lane.world.sampling import sample_appearance, split_tracks, world_poses
 from spn_torch.lane.world.track import Track
 
 
@@ -48,11 +48,7 @@ def make_dataset(
     camera = camera or Camera()
     rng = np.random.default_rng(seed)
     if track is None:
-        if w.crossing_tracks > n_tracks:
-            raise WorldConfigError(f"world.crossing_tracks: {w.crossing_tracks} crossing tracks asked for, but a split "
-                                   f"has only {n_tracks} tracks (data.tracks)")
-        # the first crossing_tracks tracks are figure eights, the others drawn from track_kinds
-        tracks = [sample_track(rng, w, "crossing" if i < w.crossing_tracks else None) for i in range(n_tracks)]
+        tracks = split_tracks(rng, n_tracks, w)  # crossing_tracks figure eights first, then track_kinds
     elif isinstance(track, Track):
         tracks = [track]
     else:

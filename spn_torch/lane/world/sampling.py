@@ -9,7 +9,7 @@ import numpy as np
 
 from spn_torch.lane.world.appearance import FLOOR_PATTERNS, Appearance
 from spn_torch.lane.world.camera import Camera
-from spn_torch.lane.world.config import WorldConfig
+from spn_torch.lane.world.config import WorldConfig, WorldConfigError
 from spn_torch.lane.world.procedural import procedural_track
 from spn_torch.lane.world.rollouts import rollout_poses
 from spn_torch.lane.world.track import Track
@@ -57,6 +57,35 @@ def sample_track(rng: np.random.Generator, world: WorldConfig | None = None, kin
         band = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
     return procedural_track(kind, rng, lane, band, "centre_line" if centre else "edges", w.sharp_corner_prob,
                             w.corner_radius_m, crossing_angle=w.crossing_angle_deg)
+
+
+def split_kinds(weights: tuple[tuple[str, float], ...], n: int, rng: np.random.Generator) -> list[str]:
+    """``n`` kinds in proportion to ``weights`` by systematic sampling: one uniform offset ``u``,
+    the points ``(u + i) / n`` (``i < n``) read off the weights' cumulative distribution, then
+    shuffled. A kind of expected count ``n p`` is drawn ``floor(n p)`` or ``ceil(n p)`` times (an
+    independent draw of 8 tracks at p = 0.4 gives 0-8, with 1 or fewer in 11 % of draws)."""
+    if n <= 0:
+        return []
+    names = [k for k, _ in weights]
+    w = np.array([v for _, v in weights], dtype=np.float64)
+    cdf = np.cumsum(w / w.sum())
+    points = (rng.random() + np.arange(n)) / n
+    idx = np.minimum(np.searchsorted(cdf, points, side="right"), len(names) - 1)
+    return [names[i] for i in rng.permutation(idx)]
+
+
+def split_tracks(rng: np.random.Generator, n_tracks: int, world: WorldConfig | None = None) -> list[Track]:
+    """The ``n_tracks`` procedural tracks of one split: the first ``world.crossing_tracks`` are
+    crossing tracks, the others take kinds from ``world.track_kinds`` (independently, or by
+    :func:`split_kinds` when ``world.stratified_kinds`` is 1). The same ``rng`` draws the tracks
+    in order, so a data set and whoever re-draws its tracks (DAgger) get the same ones."""
+    w = world or DEFAULT_WORLD
+    if w.crossing_tracks > n_tracks:
+        raise WorldConfigError(f"world.crossing_tracks: {w.crossing_tracks} crossing tracks asked for, but a split "
+                               f"has only {n_tracks} tracks (data.tracks)")
+    free = n_tracks - w.crossing_tracks
+    drawn: list[str | None] = split_kinds(w.track_kinds, free, rng) if w.stratified_kinds else [None] * free
+    return [sample_track(rng, w, kind) for kind in ["crossing"] * w.crossing_tracks + drawn]
 
 
 def sample_appearance(rng: np.random.Generator, world: WorldConfig | None = None,
@@ -117,6 +146,17 @@ def crossing_arc_lengths(track: Track) -> np.ndarray:
     return cum[pairs.reshape(-1)]
 
 
+def corner_arc_lengths(track: Track, window: float = 0.3, min_turn_deg: float = 45.0, step: float = 0.02) -> np.ndarray:
+    """Arc lengths ``(m,)`` (a grid of ``step`` m) at the middle of every ``window``-metre stretch
+    of centreline whose heading turns by at least ``min_turn_deg``: the sharp turns a robot of
+    0.30 m turning radius cannot follow without turning early (empty for a gently curved track)."""
+    s = np.arange(0.0, track.length, step)
+    heading = track.pose_at(s)[:, 2]
+    k = max(1, int(round(window / step)))
+    turn = np.abs(np.angle(np.exp(1j * (np.roll(heading, -k) - heading))))
+    return (s[turn >= math.radians(min_turn_deg)] + window / 2) % track.length
+
+
 def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConfig | None = None,
                 return_s: bool = False) -> tuple[np.ndarray, ...]:
     """Poses ``(n, 3)`` and a recovery mask ``(n,)`` bool (``return_s=True``: and the arc length
@@ -132,7 +172,9 @@ def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConf
     (:func:`~.rollouts.rollout_poses`) started from the first normal poses, one rollout per
     :data:`ROLLOUT_POSES_PER_RUN` rollout poses. On a track that crosses itself a share
     ``crossing_focus`` of the arc lengths is drawn within ``crossing_focus_m`` of a crossing
-    (either branch), where the camera sees the other branch's markings cut across the lane.
+    (either branch), where the camera sees the other branch's markings cut across the lane. On
+    a track with sharp turns (:func:`corner_arc_lengths`) a share ``corner_focus`` of them is
+    drawn within ``corner_focus_m`` of one, where a robot that turns late leaves the lane.
     """
     w = world or DEFAULT_WORLD
     s = rng.uniform(0, track.length, n)
@@ -141,6 +183,12 @@ def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConf
         if len(cross_s):
             near = rng.random(n) < w.crossing_focus
             at = cross_s[rng.integers(0, len(cross_s), n)] + rng.uniform(-1, 1, n) * w.crossing_focus_m
+            s = np.where(near, at % track.length, s)
+    if w.corner_focus > 0:  # drawn only on tracks with sharp turns, so the draws elsewhere stay as they were
+        corner_s = corner_arc_lengths(track)
+        if len(corner_s):
+            near = rng.random(n) < w.corner_focus
+            at = corner_s[rng.integers(0, len(corner_s), n)] + rng.uniform(-1, 1, n) * w.corner_focus_m
             s = np.where(near, at % track.length, s)
     recovery = rng.random(n) < w.recovery_prob
     normal_d = rng.uniform(-1, 1, n) * w.lateral_frac * track.lane_width / 2
