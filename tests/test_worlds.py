@@ -99,8 +99,9 @@ def small_track() -> Track:
 
 
 # the main job's world differs from the library default (make_dataset's) only here: one crossing
-# track per split (docs/data.md, "Crossings"); a single-track make_dataset call draws no figure eight
-MAIN_JOB_WORLD = {"crossing_tracks": 1, "crossing_focus": 0.5}
+# track per split (docs/data.md, "Crossings"; a single-track make_dataset call draws no figure eight)
+# and the other tracks' kinds stratified (docs/data.md, stratified_kinds)
+MAIN_JOB_WORLD = {"crossing_tracks": 1, "crossing_focus": 0.5, "stratified_kinds": 1}
 
 
 def test_synthetic_config_holds_the_defaults():

@@ -31,7 +31,8 @@ world:
   crossing_angle_deg: [60, 120]   # crossing tracks: angle between the two driving directions
   crossing_tracks: 1              # this many of each split's `tracks` are crossing tracks, the others drawn from track_kinds
                                   # (library default 0; 1 drove tuning crossings and corners better over seeds 0-2: docs/benchmarks.md, 'Default world')
-  stratified_kinds: 0              # 1: the other tracks' kinds follow track_kinds' weights within one track (systematic sampling)
+  stratified_kinds: 1              # the other tracks' kinds follow track_kinds' weights within one track (systematic sampling;
+                                  # library default 0; 1 drove tuning blocks laps better over seeds 0-2: docs/benchmarks.md, 'Track kinds per split')
   # markings (per frame)
   tape_prob: 0
   paper_value: [170, 250]
