@@ -1,7 +1,8 @@
 """numpy evaluator of a policy's appearance model: ``log p(features(frame))`` (no torch).
 
 The twin of ``spn_torch/lane/frame_stats.py`` (same features, same order, float64): a Gaussian
-over the log colours of a coarse grid and four global statistics of the raw frame, stored in
+over the log colours and the edge energy of a coarse grid and four global statistics of the raw
+frame (``frame_features/2``; files of version 1, without the edge grid, are scored as written), stored in
 ``policy.npz`` as ``appearance_version``, ``appearance_grid`` (rows, cols),
 ``appearance_mean`` ``(d,)``, ``appearance_whiten`` (``(d,)`` per-feature inverse standard
 deviations, or ``(d, d)`` the inverse lower Cholesky factor of the covariance) and
@@ -14,12 +15,16 @@ import numpy as np
 
 from deploy.spec import PolicyFormatError
 
-FEATURES_VERSION = "frame_features/1"
+FEATURES_VERSION = "frame_features/2"
+#: the versions this file evaluates: version -> whether the features include the edge grid
+VERSIONS = {"frame_features/1": False, "frame_features/2": True}
+_EDGE_FLOOR = 1.0 / 255.0
 _LEVELS = 766
 
 
-def frame_features(frames: np.ndarray, rows: int, cols: int) -> np.ndarray:
-    """float64 ``(batch, rows * cols * 3 + 4)`` features of uint8 BGR frames ``(batch, H, W, 3)``."""
+def frame_features(frames: np.ndarray, rows: int, cols: int, edges: bool = True) -> np.ndarray:
+    """float64 ``(batch, rows * cols * 4 + 4)`` features of uint8 BGR frames ``(batch, H, W, 3)``:
+    colour grid, edge grid, global statistics (``edges=False``: version 1, ``rows * cols * 3 + 4``)."""
     batch, height, width = frames.shape[:3]
     x = frames.astype(np.float64)
     h, w = height // rows, width // cols
@@ -48,7 +53,14 @@ def frame_features(frames: np.ndarray, rows: int, cols: int) -> np.ndarray:
     threshold = best.astype(np.float64) / 765.0
     half = height // 2
     top_minus_bottom = g[:, :half].reshape(batch, -1).mean(1) - g[:, half:].reshape(batch, -1).mean(1)
-    return np.concatenate([colour, np.stack([std, threshold, separation, top_minus_bottom], 1)], 1)
+    glob = np.stack([std, threshold, separation, top_minus_bottom], 1)
+    if not edges:
+        return np.concatenate([colour, glob], 1)
+    dx = np.abs(g[:, :, 1:] - g[:, :, :-1])
+    dy = np.abs(g[:, 1:] - g[:, :-1])
+    energy = np.concatenate([dx, dx[:, :, -1:]], 2) + np.concatenate([dy, dy[:, -1:]], 1)
+    cell_energy = energy.reshape(batch, rows, h, width).sum(2).reshape(batch, rows, cols, w).sum(3) / float(h * w)
+    return np.concatenate([colour, np.log(cell_energy + _EDGE_FLOOR).reshape(batch, -1), glob], 1)
 
 
 class NumpyAppearance:
@@ -56,8 +68,9 @@ class NumpyAppearance:
 
     def __init__(self, arrays: dict, source: str = "policy.npz") -> None:
         version = str(arrays["appearance_version"])
-        if version != FEATURES_VERSION:
-            raise PolicyFormatError(f"{source}: appearance_version is {version!r}, expected {FEATURES_VERSION!r}")
+        if version not in VERSIONS:
+            raise PolicyFormatError(f"{source}: appearance_version is {version!r}, expected one of {sorted(VERSIONS)}")
+        self.edges = VERSIONS[version]
         for key in ("appearance_grid", "appearance_mean", "appearance_whiten", "appearance_log_norm"):
             if key not in arrays:
                 raise PolicyFormatError(f"{source}: missing array {key!r} (appearance model)")
@@ -68,12 +81,12 @@ class NumpyAppearance:
         self.mean = np.asarray(arrays["appearance_mean"], dtype=np.float64).ravel()
         self.whiten = np.asarray(arrays["appearance_whiten"], dtype=np.float64)
         self.log_norm = float(arrays["appearance_log_norm"])
-        d = self.rows * self.cols * 3 + 4
+        d = self.rows * self.cols * (4 if self.edges else 3) + 4
         if self.mean.shape != (d,) or self.whiten.shape not in ((d,), (d, d)):
             raise PolicyFormatError(f"{source}: appearance_mean {self.mean.shape} / appearance_whiten {self.whiten.shape} "
                                     f"do not fit the grid's {d} features")
 
     def __call__(self, frames: np.ndarray) -> np.ndarray:
-        centred = frame_features(frames, self.rows, self.cols) - self.mean[None]
+        centred = frame_features(frames, self.rows, self.cols, self.edges) - self.mean[None]
         u = centred * self.whiten[None] if self.whiten.ndim == 1 else centred @ self.whiten.T
         return -0.5 * (u * u).sum(1) - self.log_norm

@@ -93,6 +93,13 @@ def test_features_torch_equal_numpy_and_known_values():
     assert tt[2] == pytest.approx(1.0)  # two tones are perfectly separated
     assert tt[3] == pytest.approx((20 * 3 - (200 * 3 * 15 + 20 * 3 * 8) / 23) / 765)
     assert t[-1, 0] == pytest.approx(np.log(21 / 255))  # top-left cell, channel B
+    edges = t[:, 15 * 16 * 3 : 15 * 16 * 4].reshape(-1, 15, 16)
+    np.testing.assert_allclose(edges[-2], np.log(1 / 255), atol=1e-12)  # a flat frame: no edge anywhere
+    step = 540 / 765  # grey step between the two tones, crossed by dy in the last pixel row of cell row 9
+    np.testing.assert_allclose(edges[-1, 9], np.log(1 / 255 + step * 5 / 15), atol=1e-12)
+    np.testing.assert_allclose(np.delete(edges[-1], 9, 0), np.log(1 / 255), atol=1e-12)
+    # version 1 (no edge grid): the same numbers without the edge block
+    np.testing.assert_allclose(np_features(frames, 15, 16, edges=False), np.delete(n, np.s_[720:960], 1), rtol=0, atol=0)
 
 
 def test_grid_must_divide_the_frame():
@@ -101,6 +108,16 @@ def test_grid_must_divide_the_frame():
         check_grid((7, 16))
     with pytest.raises(ValueError, match="uint8"):
         fit_frame_appearance(np.zeros((3, 45, 80, 3), np.float32))
+
+
+def test_smooth_blob_is_unlikely_under_the_appearance_model():
+    """A smooth patch (no grain, no sharp edge) over a third of the frame: the edge grid flags it."""
+    app = fit_frame_appearance(lit_frames(300, 12), grid=(9, 10))
+    familiar = lit_frames(50, 13)
+    blob = familiar.copy()
+    blob[:, 15:45, 20:60] = 150
+    same, smooth = app(torch.from_numpy(familiar)), app(torch.from_numpy(blob))
+    assert float(smooth.max()) < float(same.min())
 
 
 def test_dark_frames_are_unlikely_under_the_appearance_model():
@@ -154,6 +171,13 @@ def test_exported_files_agree_and_old_files_load(policies, tmp_path):
     old_probs, old_ev = load_npz(old).predict_with_evidence(x)
     np.testing.assert_allclose(old_ev, np_ev - runtime.appearance(x), rtol=1e-9)
     assert np.array_equal(old_probs, np_probs)
-    bad = dict(arrays, appearance_version=np.array("frame_features/1"), appearance_grid=np.array([7, 16]))
+    # a file of features version 1 (colour grid and global statistics, no edge grid) scores as written
+    frames1 = lit_frames(100, 14)
+    g1 = fit_multivariate_gaussian(torch.from_numpy(np_features(frames1, 15, 16, edges=False)), 1.0)
+    v1 = NumpyAppearance({"appearance_version": np.array("frame_features/1"), "appearance_grid": np.array([15, 16]),
+                          "appearance_mean": g1.mean.numpy(), "appearance_whiten": g1.whiten.numpy(),
+                          "appearance_log_norm": np.array(g1.log_norm)}, "v1.npz")
+    np.testing.assert_allclose(v1(x), g1(torch.from_numpy(np_features(x, 15, 16, edges=False))).numpy(), rtol=0, atol=1e-9)
+    bad = dict(arrays, appearance_version=np.array("frame_features/2"), appearance_grid=np.array([7, 16]))
     with pytest.raises(PolicyFormatError, match="appearance"):
         NumpyAppearance(bad, "bad.npz")

@@ -4,7 +4,7 @@ The default preprocessing binarizes every frame (Otsu), so the pixel network nev
 light level, the colours or the contrast of a frame: a dark frame binarizes like a bright one.
 :func:`frame_features` condenses the raw frame into appearance features, and
 :class:`FrameAppearance` models them with a Gaussian
-(:class:`~spn_torch.layers.gaussian.MultivariateGaussian`) beside the pixel network: the
+(:class:`~spn_torch.layers.gaussian.MultivariateGaussian`, diagonal) beside the pixel network: the
 policy's frame model is the product ``P(pixels) * p(features)``, an SPN whose root product has
 the pixel network and the Gaussian as children, so ``log P(frame) = log P(pixels) + log
 p(features)`` (docs/probabilistic.md, "Out-of-distribution detection"). The class posterior
@@ -19,6 +19,10 @@ Features, in this order:
   divide 45 and 80), per cell and channel ``log(1/255 + mean/255)`` (rows, cols, B G R;
   ``rows * cols * 3`` numbers). The logarithm turns the light level (a factor on every
   channel) into a shift;
+* the edge energy of the same grid: per cell ``log(1/255 + mean(|dx| + |dy|))`` of the grey
+  level ``g`` below, ``dx`` / ``dy`` the differences to the right / lower neighbour (the last
+  column / row repeats the one before; ``rows * cols`` numbers). Tape has sharp edges and the
+  sensor adds grain; a smooth blob over the lens (a hand, a sheet) has neither;
 * :data:`GLOBAL_NAMES` with ``g = (B + G + R) / 765`` the grey level in [0, 1]: ``grey_std``
   (standard deviation of ``g``), ``otsu_threshold`` (Otsu's threshold of ``B + G + R``, / 765,
   first maximum), ``otsu_separation`` (Otsu's between-class variance over the total variance,
@@ -37,7 +41,9 @@ from torch import Tensor, nn
 from spn_torch.layers.gaussian import MultivariateGaussian, fit_multivariate_gaussian
 
 GLOBAL_NAMES: List[str] = ["grey_std", "otsu_threshold", "otsu_separation", "top_minus_bottom"]
-FEATURES_VERSION = "frame_features/1"
+#: version 2 added the edge-energy grid (version 1: colour grid and global statistics only)
+FEATURES_VERSION = "frame_features/2"
+EDGE_FLOOR = 1.0 / 255.0
 #: the default grid (cells of 3 x 5 pixels) and covariance shrinkage (1: diagonal), chosen on
 #: shifts other than those of the issue's targets (docs/probabilistic.md)
 DEFAULT_GRID: Tuple[int, int] = (15, 16)
@@ -46,7 +52,7 @@ DEFAULT_SHRINKAGE = 1.0
 
 def num_features(grid: Tuple[int, int]) -> int:
     """Length of the feature vector of :func:`frame_features` for ``grid``."""
-    return int(grid[0]) * int(grid[1]) * 3 + len(GLOBAL_NAMES)
+    return int(grid[0]) * int(grid[1]) * 4 + len(GLOBAL_NAMES)
 
 
 def check_grid(grid: Tuple[int, int], height: int = 45, width: int = 80) -> None:
@@ -57,7 +63,8 @@ def check_grid(grid: Tuple[int, int], height: int = 45, width: int = 80) -> None
 
 
 def frame_features(frames: Tensor, grid_rows: int, grid_cols: int) -> Tensor:
-    """float64 ``(batch, rows * cols * 3 + 4)`` features of uint8 BGR frames ``(batch, H, W, 3)``."""
+    """float64 ``(batch, rows * cols * 4 + 4)`` features of uint8 BGR frames ``(batch, H, W, 3)``:
+    colour grid ``(rows * cols * 3)``, edge grid ``(rows * cols)``, :data:`GLOBAL_NAMES` ``(4)``."""
     batch, height, width = frames.shape[0], frames.shape[1], frames.shape[2]
     levels = 766  # B + G + R takes the integer values 0..765
     x = frames.to(torch.float64)
@@ -86,7 +93,12 @@ def frame_features(frames: Tensor, grid_rows: int, grid_cols: int) -> Tensor:
     half = height // 2
     top_minus_bottom = g[:, :half].reshape(batch, -1).mean(1) - g[:, half:].reshape(batch, -1).mean(1)
     glob = torch.stack([std, threshold, separation, top_minus_bottom], 1)
-    return torch.cat([colour, glob], 1)
+    dx = (g[:, :, 1:] - g[:, :, :-1]).abs()
+    dy = (g[:, 1:] - g[:, :-1]).abs()
+    energy = torch.cat([dx, dx[:, :, -1:]], 2) + torch.cat([dy, dy[:, -1:]], 1)  # (batch, H, W)
+    cell_energy = energy.reshape(batch, grid_rows, h, width).sum(2).reshape(batch, grid_rows, grid_cols, w).sum(3) / float(h * w)
+    edges = torch.log(cell_energy + 1.0 / 255.0).reshape(batch, -1)  # EDGE_FLOOR (TorchScript takes no float globals)
+    return torch.cat([colour, edges, glob], 1)
 
 
 class FrameAppearance(nn.Module):
