@@ -13,14 +13,22 @@ Record (only when a behaviour change is intended, and say so in the commit)::
 
     python tests/golden_traces.py --record
 
-The digests hold on one platform (numpy/libm rounding); they were recorded on the project's
-x86-64 Linux machine.
+Digests of floating-point results hold on one platform only: numpy's SIMD kernels and the BLAS
+build chosen for the CPU round the last bit differently (on two x86-64 VMs of this project the
+same code gave the same labels, actions, frames of the data sets and trace samples, but other
+bytes in poses, projections and probabilities). The fixture therefore keeps one record per
+platform (:func:`platform_signature`); ``--record`` replaces the current platform's record and
+keeps the others. A case passes when it equals, bit for bit, its record of this platform; on a
+platform with no record of its own it must equal some platform's record or, failing that,
+agree with one in what does not depend on last-bit rounding (:func:`portable_difference`:
+integer outcomes exactly, float samples and metrics within 1e-9 relative).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import platform
 import sys
 from pathlib import Path
 from typing import Any, Callable
@@ -222,9 +230,86 @@ def first_difference(want: Any, got: Any, path: str = "") -> str | None:
     return None if want == got else f"{path}: {want!r} != {got!r}"
 
 
+#: record fields that are digests of floating-point bytes (or of data drawn from them): platform-bound
+FLOAT_DIGESTS = frozenset({"trace", "t", "effect_t", "probs", "frames", "frame_info", "poses"})
+
+
+def platform_signature() -> str:
+    """What decides the last bits of the traces: CPU architecture, numpy version and the SIMD
+    extensions it dispatches to, and the BLAS kernel set (e.g. ``x86_64 numpy 2.4.6 simd X86_V3
+    blas Haswell``)."""
+    config = np.show_config(mode="dicts") or {}
+    simd = config.get("SIMD Extensions", {}).get("found", [])
+    arch = ""
+    try:  # threadpoolctl (scikit-learn's dependency) names the BLAS kernel set chosen for this CPU
+        from threadpoolctl import threadpool_info
+
+        arch = ",".join(sorted({str(i.get("architecture")) for i in threadpool_info() if i.get("user_api") == "blas"}))
+    except ImportError:
+        arch = "unknown"
+    return f"{platform.machine()} numpy {np.__version__} simd {','.join(simd) or '-'} blas {arch or '-'}"
+
+
+def load_records(path: Path = FIXTURE) -> list[dict[str, Any]]:
+    """The fixture's records ``[{"platform": signature, "cases": {name: record}}, ...]``."""
+    return json.loads(path.read_text())["records"]
+
+
+def _close(a: Any, b: Any) -> bool:
+    if isinstance(a, bool) or isinstance(b, bool) or not isinstance(a, (int, float)) or not isinstance(b, (int, float)):
+        return a == b
+    if isinstance(a, int) and isinstance(b, int):
+        return a == b
+    return abs(a - b) <= 1e-9 * max(1.0, abs(a), abs(b))
+
+
+def portable_difference(want: Any, got: Any, path: str = "") -> str | None:
+    """Like :func:`first_difference`, but skipping :data:`FLOAT_DIGESTS` and ``*_proj`` digests and
+    comparing floats within 1e-9 relative: what a case must keep on a platform without a record."""
+    if isinstance(want, dict) and isinstance(got, dict):
+        for k in sorted(set(want) | set(got)):
+            if k in FLOAT_DIGESTS or k.endswith("_proj"):
+                continue
+            if k not in want or k not in got:
+                return f"{path}.{k}: present in only one"
+            d = portable_difference(want[k], got[k], f"{path}.{k}")
+            if d:
+                return d
+        return None
+    if isinstance(want, list) and isinstance(got, list):
+        if len(want) != len(got):
+            return f"{path}: length {len(want)} != {len(got)}"
+        for i, (a, b) in enumerate(zip(want, got)):
+            d = portable_difference(a, b, f"{path}[{i}]")
+            if d:
+                return d
+        return None
+    return None if _close(want, got) else f"{path}: {want!r} != {got!r}"
+
+
+def golden_difference(records: list[dict[str, Any]], name: str, got: Any, signature: str) -> str | None:
+    """None when case ``name`` computed as ``got`` passes against ``records`` on the platform
+    ``signature`` (see the module docstring), else where it differs."""
+    own = [r["cases"][name] for r in records if r["platform"] == signature and name in r["cases"]]
+    if own:
+        return first_difference(own[0], got, f"{name} [record of this platform]")
+    kept = [r["cases"][name] for r in records if name in r["cases"]]
+    if not kept:
+        return f"{name}: no record on any platform"
+    if got in kept:
+        return None
+    diffs = [portable_difference(want, got, name) for want in kept]
+    if any(d is None for d in diffs):
+        return None
+    return f"{diffs[0]} (no record for platform {signature!r}; compared without float digests)"
+
+
 if __name__ == "__main__":
     if "--record" not in sys.argv:
         sys.exit("usage: python tests/golden_traces.py --record")
     FIXTURE.parent.mkdir(parents=True, exist_ok=True)
-    FIXTURE.write_text(json.dumps(cases(), indent=1, sort_keys=True) + "\n")
-    print(f"wrote {FIXTURE} ({FIXTURE.stat().st_size} bytes)")
+    signature = platform_signature()
+    records = [r for r in load_records() if r["platform"] != signature] if FIXTURE.exists() else []
+    records.append({"platform": signature, "cases": cases()})
+    FIXTURE.write_text(json.dumps({"records": records}, indent=1, sort_keys=True) + "\n")
+    print(f"wrote {FIXTURE} ({FIXTURE.stat().st_size} bytes): {len(records)} platform record(s), this one {signature!r}")
