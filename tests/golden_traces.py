@@ -209,13 +209,17 @@ def cases() -> dict[str, dict[str, Any]]:
     return out
 
 
-def first_difference(want: Any, got: Any, path: str = "") -> str | None:
-    """Where two records first differ (a readable path), or None."""
+def first_difference(want: Any, got: Any, path: str = "", portable: bool = False) -> str | None:
+    """Where two records first differ (a readable path), or None. ``portable``: skip the
+    :data:`FLOAT_DIGESTS` and ``*_proj`` digests and compare floats within 1e-9 relative (see
+    :func:`portable_difference`)."""
     if isinstance(want, dict) and isinstance(got, dict):
         for k in sorted(set(want) | set(got)):
+            if portable and (k in FLOAT_DIGESTS or k.endswith("_proj")):
+                continue
             if k not in want or k not in got:
                 return f"{path}.{k}: present in only one"
-            d = first_difference(want[k], got[k], f"{path}.{k}")
+            d = first_difference(want[k], got[k], f"{path}.{k}", portable)
             if d:
                 return d
         return None
@@ -223,11 +227,12 @@ def first_difference(want: Any, got: Any, path: str = "") -> str | None:
         if len(want) != len(got):
             return f"{path}: length {len(want)} != {len(got)}"
         for i, (a, b) in enumerate(zip(want, got)):
-            d = first_difference(a, b, f"{path}[{i}]")
+            d = first_difference(a, b, f"{path}[{i}]", portable)
             if d:
                 return d
         return None
-    return None if want == got else f"{path}: {want!r} != {got!r}"
+    same = _close(want, got) if portable else want == got
+    return None if same else f"{path}: {want!r} != {got!r}"
 
 
 #: record fields that are digests of floating-point bytes (or of data drawn from them): platform-bound
@@ -264,27 +269,9 @@ def _close(a: Any, b: Any) -> bool:
 
 
 def portable_difference(want: Any, got: Any, path: str = "") -> str | None:
-    """Like :func:`first_difference`, but skipping :data:`FLOAT_DIGESTS` and ``*_proj`` digests and
-    comparing floats within 1e-9 relative: what a case must keep on a platform without a record."""
-    if isinstance(want, dict) and isinstance(got, dict):
-        for k in sorted(set(want) | set(got)):
-            if k in FLOAT_DIGESTS or k.endswith("_proj"):
-                continue
-            if k not in want or k not in got:
-                return f"{path}.{k}: present in only one"
-            d = portable_difference(want[k], got[k], f"{path}.{k}")
-            if d:
-                return d
-        return None
-    if isinstance(want, list) and isinstance(got, list):
-        if len(want) != len(got):
-            return f"{path}: length {len(want)} != {len(got)}"
-        for i, (a, b) in enumerate(zip(want, got)):
-            d = portable_difference(a, b, f"{path}[{i}]")
-            if d:
-                return d
-        return None
-    return None if _close(want, got) else f"{path}: {want!r} != {got!r}"
+    """:func:`first_difference` without the :data:`FLOAT_DIGESTS` and ``*_proj`` digests, floats
+    within 1e-9 relative: what a case must keep on a platform without a record."""
+    return first_difference(want, got, path, portable=True)
 
 
 def golden_difference(records: list[dict[str, Any]], name: str, got: Any, signature: str) -> str | None:
