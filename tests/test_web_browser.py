@@ -80,6 +80,13 @@ def text(browser, element_id: str) -> str:
     return " ".join(browser.find_element(By.ID, element_id).text.split())
 
 
+def recorded_count(browser) -> int:
+    """Frames the recording badge counts ("● REC 12"); 0 while it still says "not recording"
+    (the page learns of a started recording at its next status poll)."""
+    last = text(browser, "recBadge").split()[-1:]
+    return int(last[0]) if last and last[0].isdigit() else 0
+
+
 def click(browser, selector: str) -> None:
     from selenium.webdriver.common.by import By
 
@@ -178,7 +185,7 @@ def test_recording_from_the_page_is_training_data(browser, npz_policy, frames_di
             time.sleep(0.4)
         press(browser, "SPACE")
         until(lambda: run.last_powers() == OFF, what="STOP")
-        count = until(lambda: int(text(browser, "recBadge").split()[-1] or 0), what="frames counted on the page")
+        count = until(lambda: recorded_count(browser), what="frames counted on the page")
         click(browser, "#recBtn")
         until(lambda: not run.view.recorder.recording, what="the recording to stop")
     session = tmp_path / "recordings" / "from_browser"
@@ -199,7 +206,7 @@ def test_token_page_and_screenshots(browser, npz_policy, frames_dir, tmp_path):
         click(browser, "#recBtn")
         press(browser, "ARROW_LEFT")
         until(lambda: run.last_powers() == LEFT_POWERS, what="LEFT powers through the token page")
-        until(lambda: int(text(browser, "recBadge").split()[-1] or 0) >= 3, what="recorded frames")
+        until(lambda: recorded_count(browser) >= 3, what="recorded frames")
         out = Path(os.environ.get("SPN_WEB_SCREENSHOTS") or tmp_path)
         out.mkdir(parents=True, exist_ok=True)
         for name, (w, h) in (("web_view.png", (1280, 800)), ("web_view_phone.png", (390, 844))):
