@@ -89,17 +89,14 @@ def probe(spn_dir: str, cnn_dir: str | None = None, extra: List[str] = (), n: in
     meta = ood.calibrate_ood(run.policy, train_x)
     thr = meta["ood_threshold"]
     out["ood_calibration"] = meta
-    out["ood_flag_rate"] = {"test (in-distribution)": float(np.mean(ood.log_evidence_scores(run.policy, test_x) < thr))}
-    if len(data.calib_frames):  # frames of worlds neither trained nor tested on: false alarms there
-        out["ood_flag_rate"]["unseen worlds (in-distribution)"] = float(
-            np.mean(ood.log_evidence_scores(run.policy, data.calib_frames) < thr))
-    for name, frames in shifts.items():
-        out["ood_flag_rate"][name] = float(np.mean(ood.log_evidence_scores(run.policy, frames) < thr))
+    # log P(x) of each in-distribution and shifted set, once, for both thresholds
+    sets = {"test (in-distribution)": test_x, "unseen worlds (in-distribution)": data.calib_frames, **shifts}
+    scores = {name: ood.log_evidence_scores(run.policy, frames) for name, frames in sets.items() if len(frames)}
+    # (the unseen worlds: frames of worlds neither trained nor tested on, so false alarms there)
+    out["ood_flag_rate"] = {name: float(np.mean(sc < thr)) for name, sc in scores.items()}
     if "ood_threshold" in run.meta:  # the threshold the policy carries (calibrated by train.py on validation frames)
         own = float(run.meta["ood_threshold"])
-        sets = {"test (in-distribution)": test_x, "unseen worlds (in-distribution)": data.calib_frames, **shifts}
-        out["ood_flag_rate_policy_threshold"] = {"threshold": own, **{
-            name: float(np.mean(ood.log_evidence_scores(run.policy, frames) < own)) for name, frames in sets.items() if len(frames)}}
+        out["ood_flag_rate_policy_threshold"] = {"threshold": own, **{name: float(np.mean(sc < own)) for name, sc in scores.items()}}
 
     # ---- occlusion
     steps.next(f"accuracy under occlusion ({len(fractions)} fractions, random and block)")

@@ -157,6 +157,19 @@ def corner_arc_lengths(track: Track, window: float = 0.3, min_turn_deg: float = 
     return (s[turn >= math.radians(min_turn_deg)] + window / 2) % track.length
 
 
+def _focus_near(s: np.ndarray, anchors: np.ndarray, share: float, half_width: float, length: float,
+                rng: np.random.Generator) -> np.ndarray:
+    """Arc lengths ``s`` ``(n,)`` with a share ``share`` moved to within ``half_width`` m of a random
+    one of ``anchors`` ``(m,)`` (crossings, sharp turns), modulo the track ``length``; ``s`` as it
+    is (and no draw) when there is no anchor."""
+    if not len(anchors):
+        return s
+    n = len(s)
+    near = rng.random(n) < share
+    at = anchors[rng.integers(0, len(anchors), n)] + rng.uniform(-1, 1, n) * half_width
+    return np.where(near, at % length, s)
+
+
 def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConfig | None = None,
                 return_s: bool = False) -> tuple[np.ndarray, ...]:
     """Poses ``(n, 3)`` and a recovery mask ``(n,)`` bool (``return_s=True``: and the arc length
@@ -179,17 +192,9 @@ def world_poses(track: Track, n: int, rng: np.random.Generator, world: WorldConf
     w = world or DEFAULT_WORLD
     s = rng.uniform(0, track.length, n)
     if w.crossing_focus > 0:  # drawn only on crossing tracks, so the draws elsewhere stay as they were
-        cross_s = crossing_arc_lengths(track)
-        if len(cross_s):
-            near = rng.random(n) < w.crossing_focus
-            at = cross_s[rng.integers(0, len(cross_s), n)] + rng.uniform(-1, 1, n) * w.crossing_focus_m
-            s = np.where(near, at % track.length, s)
+        s = _focus_near(s, crossing_arc_lengths(track), w.crossing_focus, w.crossing_focus_m, track.length, rng)
     if w.corner_focus > 0:  # drawn only on tracks with sharp turns, so the draws elsewhere stay as they were
-        corner_s = corner_arc_lengths(track)
-        if len(corner_s):
-            near = rng.random(n) < w.corner_focus
-            at = corner_s[rng.integers(0, len(corner_s), n)] + rng.uniform(-1, 1, n) * w.corner_focus_m
-            s = np.where(near, at % track.length, s)
+        s = _focus_near(s, corner_arc_lengths(track), w.corner_focus, w.corner_focus_m, track.length, rng)
     recovery = rng.random(n) < w.recovery_prob
     normal_d = rng.uniform(-1, 1, n) * w.lateral_frac * track.lane_width / 2
     normal_h = rng.normal(0, math.radians(w.heading_std_deg), n)
