@@ -176,6 +176,9 @@ class Preprocess(nn.Module):
         block[torch.arange(GRAY_BLOCK), :, torch.arange(GRAY_BLOCK)] = gray_weights
         self.register_buffer("gray_block", block.view(3 * GRAY_BLOCK, GRAY_BLOCK), persistent=False)
         self.register_buffer("round_half", torch.full((1,), 0.5), persistent=False)
+        # addmm(round_quarter, a, b, beta=2.0) adds the 0.5 (exactly 2 * 0.25) inside the GEMM: TorchScript's
+        # graph executor splits an addmm with beta = alpha = 1 into mm + add (two kernels and a pass)
+        self.register_buffer("round_quarter", torch.full((1,), 0.25), persistent=False)
         self.register_buffer("blur_rows", reflect101_blur_matrix(FRAME_SHAPE[0]) * (1.0 / 256.0), persistent=False)
         self.register_buffer("blur_cols_t", reflect101_blur_matrix(FRAME_SHAPE[1]).t().contiguous(), persistent=False)
         levels = torch.arange(256, dtype=torch.float64)
@@ -214,11 +217,11 @@ class Preprocess(nn.Module):
         product ``q1 * q2`` serves it."""
         batch = frames.shape[0]
         x = frames.to(torch.float32).view(batch * 225, 48)  # 225 = 3600 / GRAY_BLOCK
-        gray = torch.floor(torch.addmm(self.round_half, x, self.gray_block)).view(batch * 45, 80)
+        gray = torch.floor(torch.addmm(self.round_quarter, x, self.gray_block, beta=2.0)).view(batch * 45, 80)
         cols = torch.mm(gray, self.blur_cols_t)  # (B * 45, 80)
         # the casts floor: the values are >= 0.5, truncation rounds down; explicit sizes: also for an empty batch
         if batch == 1:  # int32 levels (a cheaper cast than int64), counted without weights
-            flat = torch.addmm(self.round_half, self.blur_rows, cols).to(torch.int32).view(3600)  # (3600,): `> threshold (1, 1)` gives (1, 3600)
+            flat = torch.addmm(self.round_quarter, self.blur_rows, cols, beta=2.0).to(torch.int32).view(3600)  # (3600,): `> threshold (1, 1)` gives (1, 3600)
             hist = torch.bincount(flat, None, 256)  # (256,) int64 counts
         else:  # baddbmm (a broadcast matmul + 0.5 is several times slower), int32 halves the passes' bytes
             rows = torch.baddbmm(self.round_half.view(1, 1, 1), self.blur_rows.expand(batch, 45, 45), cols.view(batch, 45, 80))
@@ -233,7 +236,8 @@ class Preprocess(nn.Module):
         q2 = torch.rsub(q1, 1.0)
         d = torch.addcdiv(m1 / q1, m1.narrow(1, 255, 1) - m1, q2, value=-1.0)  # m1 / q1 - (mT - m1) / q2, the same rounding
         qq = q1 * q2
-        sigma = torch.where(qq >= 1.1920928955078125e-07, qq * (d * d), 0.0)  # FLT_EPSILON, as OpenCV (see the docstring)
+        # FLT_EPSILON, as OpenCV (see the docstring); masked in place (``where`` with a scalar builds a tensor per call)
+        sigma = (qq * (d * d)).masked_fill_(qq < 1.1920928955078125e-07, 0.0)
         threshold = torch.argmax(sigma, dim=1, keepdim=True).to(torch.int32)  # the levels are int32
         return (flat > threshold).to(torch.int64)
 
