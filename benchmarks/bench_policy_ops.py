@@ -1,7 +1,7 @@
 """Single-frame latency of the default exported convspn policy, split into its parts.
 
     python benchmarks/bench_policy_ops.py [--save /tmp/policy_now.pt] [--against old.pt ...]
-        [--repeats 300] [--rounds 5] [--set channels=[4,4,4,8] components=4] [--cnn]
+        [--repeats 300] [--rounds 5] [--set channels=[4,4,4,8] components=4] [--cnn] [--cpu-time]
 
 Builds the default ``structure=convspn`` network (configs/structure/convspn.yaml; the weights do
 not matter for latency: the data initialisation from a few rendered frames) behind
@@ -84,14 +84,14 @@ def parts(mod: torch.jit.ScriptModule, frame: torch.Tensor) -> dict:
     return out
 
 
-def time_calls(fn, repeats: int) -> list[float]:
+def time_calls(fn, repeats: int, clock=time.perf_counter) -> list[float]:
     for _ in range(20):
         fn()
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return times
 
 
@@ -120,6 +120,8 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=300)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--ops", action="store_true", help="print the aten op names per call")
+    ap.add_argument("--cpu-time", action="store_true",
+                    help="time with the thread's CPU clock (time.thread_time): leaves out waits for a core on a loaded machine")
     args = ap.parse_args()
     torch.set_num_threads(1)
     from spn_torch.lane.render import make_dataset
@@ -142,10 +144,10 @@ def main() -> int:
         times: dict = {k: [] for k in calls}
         for _ in range(args.rounds):
             for key, fn in calls.items():
-                times[key].extend(time_calls(fn, args.repeats))
+                times[key].extend(time_calls(fn, args.repeats, time.thread_time if args.cpu_time else time.perf_counter))
         print(f"\n{time.strftime('%Y-%m-%d %H:%M')}, torch {torch.__version__}, 1 thread, "
               f"load {' '.join(f'{x:.1f}' for x in __import__('os').getloadavg())}, "
-              f"{args.rounds} interleaved rounds x {args.repeats} calls\n")
+              f"{args.rounds} interleaved rounds x {args.repeats} calls, {'CPU' if args.cpu_time else 'wall'} time\n")
         print("| policy | part | median ms | p10 ms | aten ops/call |")
         print("|---|---|---|---|---|")
         for (m, part), fn in calls.items():

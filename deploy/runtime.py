@@ -17,43 +17,6 @@ import numpy as np
 from deploy.spec import PolicyFormatError, check_metadata
 
 
-_MEMORY_KEPT: bool | None = None  # the outcome of keep_freed_memory (None: not tried yet)
-
-
-def keep_freed_memory() -> bool:
-    """Let glibc's ``malloc`` serve large blocks from the heap and keep freed ones, process-wide.
-
-    By default glibc maps every block above a (dynamic) threshold of 128 KiB..32 MiB with ``mmap``
-    and unmaps it when freed, and returns free heap memory above 128 KiB to the system: a batch
-    call, whose intermediate arrays are megabytes (a batch of 256 frames as float32 is 11 MB),
-    then page-faults its way through fresh memory on every call, which cost several times the
-    arithmetic on the 2-core EPYC machine (docs/benchmarks.md, "Default policy latency and
-    batches"). This sets ``M_MMAP_THRESHOLD`` to 1 GiB (32 MiB, the documented maximum, where a
-    glibc refuses more) and ``M_TRIM_THRESHOLD`` to 1 GiB, so freed blocks are reused by the next
-    call; the cost is that the process keeps its peak heap (tens of MB for a batch of 256).
-    Single frames are unaffected (their blocks are small). Returns whether the settings took
-    (False off glibc, e.g. musl or macOS: nothing changes there); called once by
-    :func:`load_policy`, later calls return the first outcome."""
-    global _MEMORY_KEPT
-    if _MEMORY_KEPT is not None:
-        return _MEMORY_KEPT
-    import ctypes
-    import ctypes.util
-
-    ok = False
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-        mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
-        m_trim_threshold, m_mmap_threshold = -1, -3  # glibc's <malloc.h> constants
-        ok = any(mallopt(m_mmap_threshold, size) == 1 for size in (1 << 30, 1 << 25, 1 << 24))
-        ok = ok and mallopt(m_trim_threshold, 1 << 30) == 1
-    except (OSError, AttributeError):
-        ok = False
-    _MEMORY_KEPT = ok
-    return ok
-
-
 class Policy(Protocol):
     metadata: dict
     runtime: str
@@ -148,14 +111,9 @@ def load_torchscript(path: Path, threads: int | None = None) -> TorchPolicy:
     return TorchPolicy(module, metas[0], threads)
 
 
-def load_policy(path: str | Path, threads: int | None = None, keep_memory: bool = True) -> Policy:
-    """Load ``path`` with the runtime its suffix names (``.pt``/``.ts`` torch, ``.npz`` numpy).
-
-    ``keep_memory``: call :func:`keep_freed_memory` first (batches run several times faster;
-    False leaves the process's ``malloc`` settings alone)."""
+def load_policy(path: str | Path, threads: int | None = None) -> Policy:
+    """Load ``path`` with the runtime its suffix names (``.pt``/``.ts`` torch, ``.npz`` numpy)."""
     path = Path(path)
-    if keep_memory:
-        keep_freed_memory()
     if not path.is_file():
         raise PolicyFormatError(f"{path}: policy file not found")
     suffix = path.suffix.lower()
