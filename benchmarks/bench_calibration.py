@@ -96,6 +96,14 @@ def scores_for_seed(seed: int, out: Path, pool_tracks: int, pool_n: int, tune_n:
                     for i in range(0, len(frames), 256)]
         return np.concatenate(outs)
 
+    def parts(frames: np.ndarray) -> np.ndarray:  # (n, 2): log P(pixels), log p(appearance)
+        with torch.inference_mode():
+            outs = []
+            for i in range(0, len(frames), 256):
+                lp, la = policy.log_evidence_parts(torch.from_numpy(np.ascontiguousarray(frames[i:i + 256])))
+                outs.append(np.stack([lp.double().numpy(), la.double().numpy()], 1))
+        return np.concatenate(outs)
+
     data = captured["data"]
     from spn_torch.lane.splits import with_validation
     data = with_validation(data, float(cfg["data"]["validation_fraction"]), seed, cfg["data"]["validation_split"])
@@ -103,12 +111,15 @@ def scores_for_seed(seed: int, out: Path, pool_tracks: int, pool_n: int, tune_n:
     t0 = time.perf_counter()
     pf, pl, info = make_dataset(pool_n, seed=CALIBRATION_SEED_OFFSET + seed, n_tracks=pool_tracks, world=world,
                                 return_info=True)
-    tf, tl = make_dataset(tune_n, seed=TUNE_SEED_OFFSET + seed, n_tracks=tune_tracks, world=world)
+    tf, tl, tinfo = make_dataset(tune_n, seed=TUNE_SEED_OFFSET + seed, n_tracks=tune_tracks, world=world,
+                                 return_info=True)
     print(f"seed {seed}: rendered pool + tuning set in {time.perf_counter() - t0:.0f} s", flush=True)
     res = {"valid_s": score(data.valid_frames), "valid_y": data.valid_labels,
            "test_s": score(data.test_frames), "test_y": data.test_labels,
            "pool_s": score(pf), "pool_y": pl, "pool_track": np.asarray(info["track_index"]),
-           "tune_s": score(tf), "tune_y": tl}
+           "tune_s": score(tf), "tune_y": tl, "tune_track": np.asarray(tinfo["track_index"]),
+           "valid_e": parts(data.valid_frames), "test_e": parts(data.test_frames), "pool_e": parts(pf),
+           "tune_e": parts(tf)}
     np.savez(path, **res)
     return res
 

@@ -18,7 +18,9 @@ At load the runtime compiles the arrays into a plan (:class:`_Plan`), as the tor
 ``NumpySPN.log_value(x)`` is log S(x); ``NumpySPN.class_log_joint(x, class_var, C)`` is
 log S(x, y) for every class value y.
 
-The class posterior is divided by the policy's calibration ``temperature`` before the softmax.
+The class posterior is divided by the policy's calibration ``temperature`` before the softmax (or,
+when the file has a ``temperature_map``, by each frame's own temperature
+``exp(clip(log_t0 + slope * (max_y score(x, y) - ref), log_t_lo, log_t_hi))``, the top class score).
 A tensorized network (schema ``spn_torch.tensorized/1``) is evaluated by
 ``deploy/numpy_tensorized.py`` instead, all classes in one pass.
 """
@@ -363,6 +365,14 @@ class NumpyPolicy:
         self.temperature = float(arrays["temperature"]) if "temperature" in arrays else 1.0
         if not (np.isfinite(self.temperature) and self.temperature > 0):
             raise PolicyFormatError(f"{source}: temperature must be a finite number > 0, got {self.temperature}")
+        # the evidence temperature map [log_t0, slope, ref, log_t_lo, log_t_hi]; files without it: `temperature`
+        self.temperature_map = None
+        if "temperature_map" in arrays:
+            tmap = np.asarray(arrays["temperature_map"], dtype=np.float64)
+            if tmap.shape != (5,) or not np.isfinite(tmap).all() or tmap[3] > tmap[4]:
+                raise PolicyFormatError(f"{source}: temperature_map must be 5 finite numbers [log_t0, slope, ref, "
+                                        f"log_t_lo, log_t_hi] with log_t_lo <= log_t_hi, got {tmap.tolist()}")
+            self.temperature_map = tmap
         if str(_key(arrays, "spn_schema", source)) == TENSORIZED_SCHEMA:
             self.spn = NumpyTensorizedSPN(arrays, source)
         else:
@@ -409,7 +419,13 @@ class NumpyPolicy:
         evidence = (top + np.log(np.exp(joint - top).sum(axis=1, keepdims=True)))[:, 0]
         if scores is None:
             scores = joint
-        scaled = (scores - scores.max(axis=1, keepdims=True)) / self.temperature  # calibration temperature
+        top_score = scores.max(axis=1, keepdims=True)
+        if self.temperature_map is None:
+            temperature = self.temperature  # calibration temperature
+        else:  # the frame's own temperature, a function of its top class score
+            log_t0, slope, ref, lo, hi = self.temperature_map
+            temperature = np.exp(np.clip(log_t0 + slope * (top_score - ref), lo, hi))
+        scaled = (scores - top_score) / temperature
         p = np.exp(scaled)
         return p / p.sum(axis=1, keepdims=True), evidence
 

@@ -19,6 +19,9 @@ calibration_tracks: 32     # worlds (procedural tracks) they are spread over; bo
                            # (docs/benchmarks.md "Calibration set size and objective"; tuning ECE 0.044 with 160 of 16, 0.032 with 640 of 32)
 calibration_fit: calibration  # the temperature's fit set: calibration | validation | pooled (both); not early stopping
                               # (docs/pipeline.md "Calibration", docs/benchmarks.md "Calibration on held-out worlds")
+calibration_map: evidence     # temperature: one T for every frame | evidence: log T = log_t0 + slope * (max_y log S(x, y) - ref), fitted (NLL)
+                              # on the same frames (SPN policies; tuning ECE 0.042 -> 0.033 over seeds 0-4, lower on each:
+                              # docs/benchmarks.md "Calibration beyond one temperature")
 seed: ${seed}
 world:
   # tracks (drawn per track)

@@ -31,7 +31,8 @@ from spn_torch.lane.ood import calibrate_ood
 from spn_torch.lane.policy import export_policy, update_metadata
 from spn_torch.lane.preprocess import Preprocess
 from spn_torch.lane.splits import SPLITS, with_validation
-from spn_torch.lane.temperature import calibration_metrics, check_calibration_fit, fit_temperature, fit_set
+from spn_torch.lane.temperature import (calibration_metrics, check_calibration_fit, check_calibration_map,
+                                        fit_evidence_temperature, fit_set, fit_temperature)
 from spn_torch.lane.training import (CLASS_VAR, NUM_CLASSES, ConfigError, dataclass_from, net_config,
                                      spn_test_scores, structure_config, train_baseline, train_spn, weights_config)
 from spn_torch.lane.progress import Steps, bar
@@ -127,6 +128,7 @@ def check_config(cfg: Mapping[str, Any]):
         raise ConfigError(f"data.validation_split = {split!r} must be one of {', '.join(SPLITS)}")
     try:
         check_calibration_fit(cfg["data"])
+        check_calibration_map(cfg["data"])
     except ValueError as err:
         raise ConfigError(str(err)) from None
     return aug
@@ -139,6 +141,16 @@ def class_scores(policy: torch.nn.Module, frames: np.ndarray, batch: int = 256) 
         for i in range(0, len(frames), batch):
             outs.append(policy.log_posterior(torch.from_numpy(np.ascontiguousarray(frames[i : i + batch]))).double().numpy())
     return np.concatenate(outs) if outs else np.zeros((0, NUM_CLASSES))
+
+
+def top_scores(policy: torch.nn.Module, frames: np.ndarray, batch: int = 256) -> np.ndarray:
+    """An SPN policy's top class score max_y log S(x, y) ``(n,)`` float64 (the feature of an
+    evidence temperature map, :class:`~spn_torch.lane.temperature.EvidenceTemperature`)."""
+    outs = []
+    with torch.inference_mode():
+        for i in range(0, len(frames), batch):
+            outs.append(policy._joint(torch.from_numpy(np.ascontiguousarray(frames[i : i + batch]))).amax(1).double().numpy())
+    return np.concatenate(outs) if outs else np.zeros(0)
 
 
 def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
@@ -198,9 +210,19 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     has_val = len(data.valid_labels) > 0
     test_scores = class_scores(policy, data.test_frames)
     fit_frames, fit_labels, fitted_on = fit_set(data, str(cfg["data"].get("calibration_fit", "validation")))
-    temperature = fit_temperature(class_scores(policy, fit_frames), fit_labels) if len(fit_labels) else 1.0
+    fit_scores = class_scores(policy, fit_frames)
+    temperature = fit_temperature(fit_scores, fit_labels) if len(fit_labels) else 1.0
     policy.temperature = float(temperature)
-    metrics["calibration"] = calibration_metrics(test_scores, data.test_labels, temperature)
+    # data.calibration_map=evidence: the temperature a function of the frame's top class score (SPN policies)
+    tmap, frame_t = None, None
+    if check_calibration_map(cfg["data"]) == "evidence" and len(fit_labels) and hasattr(policy, "set_temperature_map"):
+        tmap = fit_evidence_temperature(fit_scores, top_scores(policy, fit_frames), fit_labels)
+        frame_t = np.exp(tmap.log_temperature(top_scores(policy, data.test_frames)))
+        policy.set_temperature_map(tmap.log_t0, tmap.slope, tmap.ref, tmap.log_t_lo, tmap.log_t_hi)
+    metrics["calibration"] = calibration_metrics(test_scores, data.test_labels, temperature, frame_temperatures=frame_t)
+    metrics["calibration"]["temperature_map"] = tmap.to_dict() if tmap is not None else None
+    if frame_t is not None:
+        metrics["calibration"]["test_temperature_median"] = float(np.median(frame_t))
     metrics["calibration"].update(fitted_on=fitted_on, n_fit=int(len(fit_labels)), n_calibration=int(len(data.calib_labels)),
                                   calibration_worlds=int(data.calib_worlds))
     probs = predict(policy, data.test_frames, progress=progress)
@@ -212,7 +234,8 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     calib = data.valid_frames if has_val else data.train_frames
     steps.next("calibrating the out-of-distribution threshold")
     ood = calibrate_ood(policy, calib, float(cfg.get("ood_quantile", 0.01)))
-    update_metadata(policy, temperature=float(temperature), **ood)
+    update_metadata(policy, temperature=float(temperature), temperature_map=tmap.to_dict() if tmap is not None else None,
+                    **ood)
     metrics["ood"] = ood
     steps.next("exporting policy.pt")
     pt_path, npz_path = export_policy(policy, run_dir / "policy.pt")

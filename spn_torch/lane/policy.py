@@ -5,7 +5,9 @@ A policy maps uint8 frames ``(batch, 45, 80, 3)`` BGR to action probabilities ``
 its preprocessing and its metadata (JSON in the attribute ``metadata`` and in the archive's
 extra file ``metadata.json``). For SPN policies ``policy.npz`` holds the same network as plain
 arrays for the numpy runtime in ``deploy/`` (node-graph networks: ``spn_torch.export``;
-tensorized ones: ``spn_torch.tensorized.export``), with the calibration ``temperature``.
+tensorized ones: ``spn_torch.tensorized.export``), with the calibration ``temperature`` and,
+when the policy has one, the evidence temperature map (``temperature_map``: log T(x) = log_t0 +
+slope * (max_y log S(x, y) - ref), clipped; docs/pipeline.md "Calibration").
 """
 
 from __future__ import annotations
@@ -75,6 +77,13 @@ class SPNPolicy(nn.Module):
             beside the pixel network: ``log_evidence`` is ``log P(pixels) + log p(appearance)``.
             It does not depend on the action, so the class probabilities do not see it. None:
             no appearance model (``log_evidence`` is the pixel network's alone).
+
+    The temperature may depend on the frame (:meth:`set_temperature_map`): ``log T(x) =
+    log_t0 + slope * (f(x) - ref)`` clipped to ``[log_t_lo, log_t_hi]``, ``f(x) = max_y s(x, y)``
+    the top class score (log P(pixels) + log max_y P(y | x) for a sum-product network, within
+    log 3 of log P(pixels); the max-product score where the network classifies by it); with
+    ``slope`` 0 (the default) every frame gets ``temperature``. ``forward_masked`` always uses
+    ``temperature`` (summing out pixels raises the scores, which is not familiarity).
     """
 
     def __init__(self, preprocess: Preprocess, spn: nn.Module, metadata: Dict[str, Any], temperature: float = 1.0,
@@ -87,6 +96,13 @@ class SPNPolicy(nn.Module):
         self.class_var: int = NUM_PIXELS
         self.num_classes: int = len(ACTIONS)
         self.temperature: float = float(temperature)
+        self.t_log0: float = math.log(self.temperature)
+        self.t_slope: float = 0.0
+        self.t_ref: float = 0.0
+        self.t_lo: float = -1e30
+        self.t_hi: float = 1e30
+        self.t_neg_slope: float = 0.0  # -slope and -(log_t0 - slope * ref): -log T = t_neg_c + t_neg_slope * log P(pixels)
+        self.register_buffer("t_neg_c", torch.zeros(()))  # a float32 tensor: one fused add per frame, no cast
         self.metadata: str = json.dumps(metadata)
         self.appearance = appearance if appearance is not None else FrameAppearance()
 
@@ -109,23 +125,49 @@ class SPNPolicy(nn.Module):
             return log_pixels
         return (log_pixels.to(torch.float64) + self.appearance(frames)).to(log_pixels.dtype)
 
+    def set_temperature_map(self, log_t0: float, slope: float, ref: float, log_t_lo: float, log_t_hi: float) -> None:
+        """Make the temperature a function of the frame's top class score (see the class docstring);
+        ``temperature`` stays the one used by ``forward_masked``."""
+        values = (log_t0, slope, ref, log_t_lo, log_t_hi)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values) or not log_t_lo <= log_t_hi:
+            raise ValueError(f"temperature map fields must be finite with log_t_lo <= log_t_hi, got {values}")
+        self.t_log0, self.t_slope, self.t_ref = float(log_t0), float(slope), float(ref)
+        self.t_lo, self.t_hi = float(log_t_lo), float(log_t_hi)
+        self.t_neg_slope = -self.t_slope
+        self.t_neg_c.fill_(-(self.t_log0 - self.t_slope * self.t_ref))
+
     def _tempered(self, joint: Tensor) -> Tensor:
-        """Calibrated log P(y | frame) ``(batch, 3)`` from the joint."""
+        """Calibrated log P(y | frame) ``(batch, 3)`` from the joint (one temperature)."""
         if self.temperature == 1.0:
             return torch.log_softmax(joint, dim=1)
         return torch.log_softmax(joint / self.temperature, dim=1)
 
+    def _mapped(self, scores: Tensor) -> Tensor:
+        """Class scores ``(batch, 3)`` divided by each frame's temperature T(max_y scores)."""
+        # five small ops on every frame the robot sees: 1 / T = exp(clamp(-log T)), -log T affine in the top score
+        top = scores.amax(dim=1, keepdim=True)
+        inv_t = torch.add(self.t_neg_c, top, alpha=self.t_neg_slope).clamp_(-self.t_hi, -self.t_lo).exp_()
+        return scores * inv_t
+
+    def _calibrated(self, frames: Tensor) -> Tensor:
+        """Calibrated log P(y | frame) ``(batch, 3)``: the frame's own temperature, or the one."""
+        if self.t_slope == 0.0:
+            return self._tempered(self._joint(frames))  # the class scores alone: log P(frame) is not needed
+        return torch.log_softmax(self._mapped(self._joint(frames)), dim=1)
+
     def forward(self, frames: Tensor) -> Tensor:
         """uint8 ``(batch, 45, 80, 3)`` BGR -> float ``(batch, 3)`` probabilities."""
         _check_frames(frames)
-        joint = self._joint(frames)  # the class scores alone: log P(frame) is not needed here
-        return torch.softmax(joint if self.temperature == 1.0 else joint / self.temperature, dim=1)
+        if self.t_slope == 0.0:
+            joint = self._joint(frames)  # the class scores alone: log P(frame) is not needed here
+            return torch.softmax(joint if self.temperature == 1.0 else joint / self.temperature, dim=1)
+        return torch.softmax(self._mapped(self._joint(frames)), dim=1)
 
     @torch.jit.export
     def log_posterior(self, frames: Tensor) -> Tensor:
         """log P(action | frame), ``(batch, 3)`` (calibrated)."""
         _check_frames(frames)
-        return self._tempered(self._joint(frames))
+        return self._calibrated(frames)
 
     @torch.jit.export
     def forward_masked(self, frames: Tensor, missing_pixels: Tensor) -> Tensor:
@@ -165,7 +207,9 @@ class SPNPolicy(nn.Module):
         """``(probs (batch, 3), log P(frame) (batch,))`` from one pass, for the driver's OOD gate."""
         _check_frames(frames)
         scores, evidence = self._scores(frames)
-        return self._tempered(scores).exp(), self._with_appearance(evidence, frames)
+        probs = (self._tempered(scores).exp() if self.t_slope == 0.0
+                 else torch.softmax(self._mapped(scores), dim=1))
+        return probs, self._with_appearance(evidence, frames)
 
 
 class TensorizedPolicy(SPNPolicy):
@@ -252,6 +296,9 @@ def export_policy(policy: nn.Module, path: str | Path, write_arrays: bool = True
             num_classes=np.array(policy.num_classes, dtype=np.int64),
             temperature=np.array(policy.temperature, dtype=np.float64),
         )
+        if policy.t_slope != 0.0:  # the evidence temperature map; files without it use `temperature`
+            arrays["temperature_map"] = np.array([policy.t_log0, policy.t_slope, policy.t_ref, policy.t_lo, policy.t_hi],
+                                                 dtype=np.float64)
         arrays.update(policy.appearance.arrays())  # the appearance model, when the policy has one
         np.savez(npz_path, **arrays)
     return path, npz_path

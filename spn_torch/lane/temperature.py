@@ -19,6 +19,7 @@ confidence = accuracy) are the alternative objectives benchmarks/bench_calibrati
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any, Callable, Dict, Mapping, Tuple
 
 import numpy as np
@@ -146,6 +147,15 @@ FITS = {"nll": fit_temperature, "ece": fit_temperature_ece, "brier": fit_tempera
         "match": fit_temperature_match}
 
 
+def check_calibration_map(data_cfg: Mapping[str, Any]) -> str:
+    """``data.calibration_map`` of a ``data`` config: one of :data:`MAPS` (default ``temperature``).
+    Raises ValueError naming the field."""
+    value = data_cfg.get("calibration_map", "temperature")
+    if value not in MAPS:
+        raise ValueError(f"data.calibration_map must be one of {', '.join(MAPS)}, got {value!r}")
+    return str(value)
+
+
 def _no_calibration_frames(how: str) -> ValueError:
     """The error for ``data.calibration_fit`` = ``how`` (calibration / pooled) without calibration frames."""
     return ValueError(f"data.calibration_fit={how} but data.calibration_frames is 0: no calibration frames "
@@ -196,11 +206,94 @@ def fit_set(data: Any, how: str) -> Tuple[np.ndarray, np.ndarray, str]:
 
 
 def calibration_metrics(test_scores: np.ndarray, test_labels: np.ndarray, temperature: float,
-                        bins: int = 10) -> Dict[str, float]:
-    """ECE, mean confidence, accuracy and NLL on the test split before (``*_raw``) and after the temperature."""
-    raw = calibration_summary(softmax(np.asarray(test_scores, dtype=np.float64)), test_labels, bins)
-    cal = calibration_summary(softmax(np.asarray(test_scores, dtype=np.float64) / temperature), test_labels, bins)
+                        bins: int = 10, frame_temperatures: np.ndarray | None = None) -> Dict[str, float]:
+    """ECE, mean confidence, accuracy and NLL on the test split before (``*_raw``) and after the
+    temperature: ``temperature``, or each frame's own (``frame_temperatures`` ``(n,)``, an
+    evidence map; ``temperature`` is then only recorded)."""
+    scores = np.asarray(test_scores, dtype=np.float64)
+    raw = calibration_summary(softmax(scores), test_labels, bins)
+    t = temperature if frame_temperatures is None else np.asarray(frame_temperatures, dtype=np.float64)[:, None]
+    cal = calibration_summary(softmax(scores / t), test_labels, bins)
     out = {"temperature": float(temperature)}
     out.update({f"{k}_raw": v for k, v in raw.items() if k != "accuracy"})
     out.update({k: v for k, v in cal.items() if k != "accuracy"})
     return out
+
+
+#: what ``data.calibration_map`` may name: one temperature, or a temperature of the frame's evidence
+MAPS = ("temperature", "evidence")
+
+
+@dataclass(frozen=True)
+class EvidenceTemperature:
+    """A temperature of the frame's own evidence: ``log T(x) = log_t0 + slope * (f(x) - ref)``,
+    clipped to ``[log_t_lo, log_t_hi]``, with ``f(x) = max_y s(x, y)`` the frame's top class score
+    (for an SPN log P(pixels) + log max_y P(y | x), within log 3 of the pixel network's log
+    likelihood of the frame; the appearance factor does not enter). The policy computes it from
+    the class scores it already has, so the map costs a few element-wise operations per frame.
+
+    ``log_t_lo`` is the smallest log T of the fit frames (the map never sharpens a frame more
+    than it sharpened one it was fitted on), ``log_t_hi`` log 100. ``slope`` 0 is one
+    temperature ``exp(log_t0)``.
+    """
+
+    log_t0: float
+    slope: float
+    ref: float
+    log_t_lo: float = LOG_T_RANGE[0]
+    log_t_hi: float = LOG_T_RANGE[1]
+
+    def log_temperature(self, top_scores: np.ndarray) -> np.ndarray:
+        """log T ``(n,)`` of frames with top class scores ``top_scores`` ``(n,)``."""
+        f = np.asarray(top_scores, dtype=np.float64)
+        return np.clip(self.log_t0 + self.slope * (f - self.ref), self.log_t_lo, self.log_t_hi)
+
+    def to_dict(self) -> Dict[str, float]:
+        """The map's fields (JSON-ready; the policy metadata records them)."""
+        return {"feature": "top_class_score", "log_t0": self.log_t0, "slope": self.slope, "ref": self.ref,
+                "log_t_lo": self.log_t_lo, "log_t_hi": self.log_t_hi}
+
+
+def _rowwise_nll_and_grad(scores: np.ndarray, labels: np.ndarray, log_t: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Per-row NLL ``(n,)`` of ``softmax(scores / T_i)`` and its derivative in ``log T_i`` ``(n,)``."""
+    t = np.exp(log_t)[:, None]
+    z = scores / t
+    z = z - z.max(axis=1, keepdims=True)
+    p = np.exp(z)
+    p /= p.sum(axis=1, keepdims=True)
+    log_p = np.log(np.clip(p[np.arange(len(labels)), labels], 1e-300, None))
+    # d(-log p_y)/d log T = (s_y - E_p[s]) / T
+    grad = (scores[np.arange(len(labels)), labels] - (p * scores).sum(axis=1)) / t[:, 0]
+    return -log_p, grad
+
+
+def fit_evidence_temperature(scores: np.ndarray, top_scores: np.ndarray, labels: np.ndarray) -> EvidenceTemperature:
+    """The :class:`EvidenceTemperature` minimizing the mean NLL of ``labels`` ``(n,)`` under
+    ``softmax(scores (n, C) / T(x))`` with ``log T = a + b z``, ``z`` the fit frames' standardised
+    top class scores ``top_scores`` ``(n,)`` (L-BFGS from the one-temperature NLL fit, ``b`` = 0;
+    ``scores`` may be any per-row shift of the class scores, e.g. log posteriors). With fewer
+    than two distinct feature values it is one temperature (slope 0).
+
+    Raises:
+        ValueError: no rows, shapes that disagree, or values that are not finite.
+    """
+    from scipy.optimize import minimize
+
+    scores, labels = _checked(scores, labels, "fit_evidence_temperature")
+    f = np.asarray(top_scores, dtype=np.float64)
+    if f.shape != labels.shape or not np.isfinite(f).all():
+        raise ValueError(f"fit_evidence_temperature: top_scores must be finite (n,) = {labels.shape}, got {f.shape}")
+    a0 = math.log(fit_temperature(scores, labels))
+    ref, sd = float(f.mean()), float(f.std())
+    if not sd > 0:
+        return EvidenceTemperature(a0, 0.0, ref)
+    z = (f - ref) / sd
+
+    def loss(c: np.ndarray) -> Tuple[float, np.ndarray]:
+        log_t = np.clip(c[0] + c[1] * z, *LOG_T_RANGE)
+        nll, g = _rowwise_nll_and_grad(scores, labels, log_t)
+        return float(nll.mean()), np.array([g.mean(), (g * z).mean()])
+
+    c = minimize(loss, np.array([a0, 0.0]), jac=True, method="L-BFGS-B").x
+    log_t = np.clip(c[0] + c[1] * z, *LOG_T_RANGE)
+    return EvidenceTemperature(float(c[0]), float(c[1] / sd), ref, float(log_t.min()), LOG_T_RANGE[1])
