@@ -20,7 +20,19 @@ policy (a training-side choice; give it its own ``--out``).
 Candidates (number of calibration worlds M and frames N taken from a pool, fit set
 validation / calibration / pooled / dense, objective NLL, Brier, mean-confidence matching or
 ECE with 5 / 10 / 15 bins) are scored on the tuning set only; the test figures are printed for the record, after the choice. Scores are cached in
-``--out`` (``scores_seed{S}.npz``), so a rerun only recomputes the table.
+``--out`` (``scores_seed{S}.npz``, with each set's log P(pixels) and log p(appearance) and the
+tuning set's world ids), so a rerun only recomputes the table.
+
+Beyond one temperature (``--evidence``): a temperature of the frame's own evidence, ``log T(x) =
+a + b z(x)`` (:func:`spn_torch.lane.temperature.fit_evidence_temperature`, NLL on the first
+``--evidence-worlds`` pool worlds), for ``z`` the standardised top class score (what
+``data.calibration_map=evidence`` applies), log P(pixels), log p(appearance), log P(frame)
+(their sum) or the entropy of the uncalibrated posterior. ``--bootstrap R`` then draws R test-like
+sets from the tuning set (8 of its worlds with replacement, 500 frames within them with
+replacement; repeated frames make this draw pessimistic) and, without repeats, half of its
+worlds with all their frames (about 500 frames of 16 worlds: milder than 8 worlds), and reports
+how often the ECE is <= 0.05, also for labels drawn from the model's own probabilities (a
+perfectly calibrated model with the same confidences: the floor that 500 frames and 10 bins set).
 """
 
 from __future__ import annotations
@@ -74,7 +86,7 @@ def scores_for_seed(seed: int, out: Path, pool_tracks: int, pool_n: int, tune_n:
 
     cfg = compose([f"seed={seed}", "progress=false", "tensorboard=false", "closed_loop.enabled=false",
                    "latency_repeats=5", "data.calibration_frames=0",
-                   "data.calibration_fit=validation", *(train_overrides or [])])
+                   "data.calibration_fit=validation", "data.calibration_map=temperature", *(train_overrides or [])])
     captured = {}
     load = pipeline.load_lane_data
 
@@ -194,6 +206,86 @@ def fit_temperature_bias(scores: np.ndarray, labels: np.ndarray) -> tuple[float,
     return float(np.exp(p[0])), np.concatenate([[0.0], p[1:]])
 
 
+def _features(sc: dict, part: str) -> dict:
+    """Per-frame features ``(n,)`` of set ``part`` (pool / tune / test / valid) for the evidence maps."""
+    from scipy.special import log_softmax
+
+    log_post = log_softmax(sc[f"{part}_s"], axis=1)  # the cached scores are the raw ones up to a shift per row
+    e = sc[f"{part}_e"]
+    return {"top class score (the default)": e[:, 0] + log_post.max(1), "log P(pixels)": e[:, 0],
+            "log p(appearance)": e[:, 1], "log P(frame)": e[:, 0] + e[:, 1],
+            "posterior entropy": -(np.exp(log_post) * log_post).sum(1)}
+
+
+def evidence_table(scores: dict, worlds: int, bins: int, bootstrap: int) -> None:
+    """Tuning-set calibration of one temperature against evidence maps, per seed; then test-like draws."""
+    from spn_torch.lane.calibration import calibration_summary, expected_calibration_error
+    from spn_torch.lane.temperature import fit_evidence_temperature, fit_temperature, softmax
+
+    per: dict = {}
+    probs: dict = {}
+    for s, sc in scores.items():
+        x, y = fit_rows(sc, {"fit": "calibration", "M": worlds, "N": None}, s)
+        idx = np.flatnonzero(sc["pool_track"] < worlds)
+        fit_f, tune_f, test_f = _features(sc, "pool"), _features(sc, "tune"), _features(sc, "test")
+        t = fit_temperature(x, y)
+        maps = {"one temperature (NLL)": (np.full(len(sc["tune_y"]), t), np.full(len(sc["test_y"]), t), f"T {t:.2f}")}
+        for name in fit_f:
+            m = fit_evidence_temperature(sc["pool_s"][idx], fit_f[name][idx], sc["pool_y"][idx])
+            sd = float(fit_f[name][idx].std())
+            maps[name] = (np.exp(m.log_temperature(tune_f[name])), np.exp(m.log_temperature(test_f[name])),
+                          f"a {m.log_t0:+.2f} b {m.slope * sd:+.2f}")
+        for name, (t_tune, t_test, coef) in maps.items():
+            p_tune = softmax(sc["tune_s"] / t_tune[:, None])
+            per.setdefault(name, []).append((calibration_summary(p_tune, sc["tune_y"], bins),
+                                             calibration_summary(softmax(sc["test_s"] / t_test[:, None]), sc["test_y"], bins), coef))
+            probs[(name, s)] = p_tune
+    seeds = list(scores)
+    print(f"seeds {seeds}; maps fitted (NLL) on all pool frames of the first {worlds} worlds; tuning set ECE {bins} bins")
+    print("| map: log T = a + b z, z standardised | tuning ECE per seed | mean (max) | conf - acc mean (max abs) | tuning NLL | a, b per seed |")
+    print("|---|---|---|---|---|---|")
+    for name, rows in per.items():
+        e = [r[0]["ece"] for r in rows]
+        g = [r[0]["mean_confidence"] - r[0]["accuracy"] for r in rows]
+        print(f"| {name} | {' / '.join(f'{v:.3f}' for v in e)} | {np.mean(e):.3f} ({np.max(e):.3f}) | {np.mean(g):+.3f} "
+              f"({np.max(np.abs(g)):.3f}) | {np.mean([r[0]['nll'] for r in rows]):.4f} | {'; '.join(r[2] for r in rows)} |")
+    print("\ntest split (for the record, after choosing): ECE per seed; conf - acc per seed; accuracy")
+    for name, rows in per.items():
+        ece = " / ".join(f"{r[1]['ece']:.3f}" for r in rows)
+        gap = " / ".join(f"{r[1]['mean_confidence'] - r[1]['accuracy']:+.3f}" for r in rows)
+        acc = " / ".join(f"{r[1]['accuracy']:.3f}" for r in rows)
+        print(f"  {name:<30} ECE {ece} (mean {np.mean([r[1]['ece'] for r in rows]):.3f}); conf-acc {gap}; acc {acc}")
+    if not bootstrap:
+        return
+    print(f"\ntest-like draws from the tuning set ({bootstrap} per seed: 8 worlds with replacement, 500 frames within them "
+          "with replacement): median ECE, P(ECE <= 0.05); 'perfect': labels drawn from the model's own probabilities")
+    for name in ("one temperature (NLL)", "top class score (the default)"):
+        p_real, p_perfect, p_half = [], [], []
+        for s, sc in scores.items():
+            rng = np.random.default_rng(s)
+            p, y, tr = probs[(name, s)], sc["tune_y"], sc["tune_track"]
+            by = [np.flatnonzero(tr == w) for w in np.unique(tr)]
+            real, perfect, half = [], [], []
+            for _ in range(bootstrap):
+                half_w = rng.choice(len(by), len(by) // 2, replace=False)  # distinct frames: half the worlds, all their frames
+                i = np.concatenate([by[w] for w in half_w])
+                half.append(expected_calibration_error(p[i], y[i], bins))
+                ws = rng.choice(len(by), 8, replace=True)
+                i = np.concatenate([rng.choice(by[w], 500 // 8 + (j < 500 % 8), replace=True) for j, w in enumerate(ws)])
+                real.append(expected_calibration_error(p[i], y[i], bins))
+                draw = (rng.random(len(i))[:, None] > np.cumsum(p[i], 1)).sum(1)  # a label from each frame's own posterior
+                perfect.append(expected_calibration_error(p[i], draw, bins))
+            real, perfect, half = np.array(real), np.array(perfect), np.array(half)
+            p_real.append(np.mean(real <= 0.05))
+            p_half.append(np.mean(half <= 0.05))
+            p_perfect.append(np.mean(perfect <= 0.05))
+            print(f"  {name:<30} seed {s}: real labels median {np.median(real):.3f}, P {p_real[-1]:.2f}; "
+                  f"perfect median {np.median(perfect):.3f} (90th pct {np.quantile(perfect, 0.9):.3f}), P {p_perfect[-1]:.2f}; "
+                  f"half the worlds, no repeats: median {np.median(half):.3f}, P {p_half[-1]:.2f}")
+        print(f"  {name:<30} P(every seed <= 0.05): real labels {np.prod(p_real):.4f}, half the worlds {np.prod(p_half):.3f}, "
+              f"perfectly calibrated {np.prod(p_perfect):.3f}")
+
+
 def main() -> int:
     from spn_torch.lane.calibration import calibration_summary
     from spn_torch.lane.temperature import softmax
@@ -213,6 +305,9 @@ def main() -> int:
     ap.add_argument("--train", nargs="*", default=[], metavar="OVERRIDE",
                     help="train.py overrides of the trained policy (training-side choices; use a separate --out)")
     ap.add_argument("--only-cache", action="store_true", help="train and score, print no table")
+    ap.add_argument("--evidence", action="store_true", help="only the evidence temperature maps (and --bootstrap)")
+    ap.add_argument("--evidence-worlds", type=int, default=32, help="pool worlds the maps are fitted on")
+    ap.add_argument("--bootstrap", type=int, default=0, help="test-like draws from the tuning set (0: none)")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -222,6 +317,9 @@ def main() -> int:
         for s, sc in scores.items():
             dense_for_seed(s, out, args.dense_tracks, args.dense_n, sc)
     if args.only_cache:
+        return 0
+    if args.evidence:
+        evidence_table(scores, args.evidence_worlds, args.bins, args.bootstrap)
         return 0
     rows = []
     for cand in candidates(args.pool_tracks, args.pool_n, args.dense_tracks):
