@@ -134,7 +134,9 @@ class SPNPolicy(nn.Module):
         self.t_log0, self.t_slope, self.t_ref = float(log_t0), float(slope), float(ref)
         self.t_lo, self.t_hi = float(log_t_lo), float(log_t_hi)
         self.t_neg_slope = -self.t_slope
-        self.t_neg_c.fill_(-(self.t_log0 - self.t_slope * self.t_ref))
+        tensors = list(self.spn.parameters()) + list(self.spn.buffers())
+        dtype = tensors[0].dtype if tensors else torch.float32  # the class scores' dtype: no cast per frame
+        self.t_neg_c = torch.tensor(-(self.t_log0 - self.t_slope * self.t_ref), dtype=dtype)
 
     def _tempered(self, joint: Tensor) -> Tensor:
         """Calibrated log P(y | frame) ``(batch, 3)`` from the joint (one temperature)."""
