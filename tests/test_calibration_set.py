@@ -90,7 +90,8 @@ def test_ece_temperature_does_not_raise_the_ece():
 
 
 def test_temperature_is_fitted_on_the_calibration_frames_and_early_stopping_is_unchanged(tmp_path):
-    extra = ["data.calibration_frames=30", "data.calibration_tracks=3", "data.calibration_fit=calibration"]
+    extra = ["data.calibration_frames=30", "data.calibration_tracks=3", "data.calibration_fit=calibration",
+             "data.calibration_map=temperature"]  # one T, refitted below from the policy's scores (the map: test_temperature_map.py)
     metrics = run(compose_cfg(TINY_CONV + extra), tmp_path / "cal")
     cal = metrics["calibration"]
     assert cal["fitted_on"] == "calibration" and cal["n_fit"] == 30 and cal["n_calibration"] == 30
