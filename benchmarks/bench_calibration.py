@@ -33,6 +33,7 @@ replacement; repeated frames make this draw pessimistic) and, without repeats, h
 worlds with all their frames (about 500 frames of 16 worlds: milder than 8 worlds), and reports
 how often the ECE is <= 0.05, also for labels drawn from the model's own probabilities (a
 perfectly calibrated model with the same confidences: the floor that 500 frames and 10 bins set).
+``--latency RUN`` times a run's ``policy.pt`` with its map against one temperature.
 """
 
 from __future__ import annotations
@@ -286,6 +287,37 @@ def evidence_table(scores: dict, worlds: int, bins: int, bootstrap: int) -> None
               f"perfectly calibrated {np.prod(p_perfect):.3f}")
 
 
+def map_latency(run: Path, rounds: int, repeats: int = 300) -> None:
+    """Single-frame ms of ``run``'s ``policy.pt`` with its evidence map against the same file with one
+    temperature (``t_slope`` = 0), both frozen as ``deploy.runtime`` runs them, one thread, interleaved rounds."""
+    import torch
+
+    from deploy.runtime import frozen_copy
+    from spn_torch.lane.world.dataset import make_dataset
+
+    torch.set_num_threads(1)
+    mapped, plain = torch.jit.load(str(run / "policy.pt")), torch.jit.load(str(run / "policy.pt"))
+    if mapped.t_slope == 0.0:
+        raise SystemExit(f"{run}/policy.pt has no evidence temperature map")
+    plain.t_slope = 0.0
+    policies = {"evidence map": frozen_copy(mapped), "one temperature": frozen_copy(plain)}
+    x = torch.from_numpy(make_dataset(2, seed=5, n_tracks=1)[0][:1])
+    ms: dict = {k: [] for k in policies}
+    with torch.inference_mode():
+        for _ in range(rounds):
+            for name, pol in policies.items():
+                for _ in range(20):
+                    pol(x)
+                t = []
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    pol(x)
+                    t.append(time.perf_counter() - t0)
+                ms[name].append(1e3 * float(np.median(t)))
+    for name, v in ms.items():
+        print(f"{name}: median of {rounds} round medians {np.median(v):.4f} ms ({' '.join(f'{m:.4f}' for m in v)})")
+
+
 def main() -> int:
     from spn_torch.lane.calibration import calibration_summary
     from spn_torch.lane.temperature import softmax
@@ -308,7 +340,12 @@ def main() -> int:
     ap.add_argument("--evidence", action="store_true", help="only the evidence temperature maps (and --bootstrap)")
     ap.add_argument("--evidence-worlds", type=int, default=32, help="pool worlds the maps are fitted on")
     ap.add_argument("--bootstrap", type=int, default=0, help="test-like draws from the tuning set (0: none)")
+    ap.add_argument("--latency", type=Path, default=None, metavar="RUN",
+                    help="only time RUN/policy.pt with its evidence map against one temperature (9 rounds)")
     args = ap.parse_args()
+    if args.latency:
+        map_latency(args.latency, 9)
+        return 0
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scores = {s: scores_for_seed(s, out, args.pool_tracks, args.pool_n, args.tune_n, args.tune_tracks, args.train)
