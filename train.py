@@ -14,6 +14,7 @@ others go on.
 from __future__ import annotations
 
 import logging
+import math
 import sys
 import traceback
 from pathlib import Path
@@ -38,11 +39,21 @@ def summary_line(m: dict) -> str:
     return (
         f"accuracy {m['accuracy']:.3f} (train {m['train_accuracy']:.3f}"
         + (f", validation {val:.3f}" if val is not None else "") + ") | "
-        f"ECE {cal.get('ece_raw', float('nan')):.3f} -> {cal.get('ece', float('nan')):.3f} (T {cal.get('temperature', 1.0):.2f}) | "
+        f"ECE {cal.get('ece_raw', float('nan')):.3f} -> {cal.get('ece', float('nan')):.3f} ({temperature_part(cal)}) | "
         f"{m['ms_per_frame']:.3f} ms/frame | structure {m['structure_seconds']:.1f} s, weights {m['weight_seconds']:.1f} s, "
         f"total {m['total_seconds']:.1f} s | sum nodes {m.get('sum_nodes')}, edges {m['edges']}"
         + closed_loop_part(m.get("closed_loop")) + f" | {m['policy']}"
     )
+
+
+def temperature_part(cal: dict) -> str:
+    """``T 1.25``; with the evidence map also its floor and slope, e.g. ``T 1.25, by evidence from
+    0.95 (slope -0.0021/nat)``: T(x) never below 0.95, higher for frames the network finds less likely."""
+    text = f"T {cal.get('temperature', 1.0):.2f}"
+    tmap = cal.get("temperature_map")
+    if tmap:
+        text += f", by evidence from {math.exp(tmap['log_t_lo']):.2f} (slope {tmap['slope']:.3g}/nat)"
+    return text
 
 
 def closed_loop_part(cl: dict | None) -> str:

@@ -139,3 +139,19 @@ def test_train_fits_the_map_on_the_calibration_frames_and_records_it(tmp_path: P
     assert metrics["accuracy"] == plain["accuracy"]  # a positive temperature per frame keeps every argmax
     assert load_policy(tmp_path / "map" / "policy.pt").metadata["temperature_map"] == tmap
     assert load_npz(tmp_path / "map" / "policy.npz").temperature_map[1] == pytest.approx(tmap["slope"])
+
+
+def test_summary_line_names_the_evidence_map():
+    """train.py's summary line says when the temperature depends on the frame, with the map's floor
+    and slope; with one temperature it shows T alone."""
+    import importlib.util
+    import math
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("train_entry", Path(__file__).resolve().parents[1] / "train.py")
+    train_entry = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(train_entry)
+    one = {"temperature": 1.25}
+    assert train_entry.temperature_part(one) == "T 1.25"
+    mapped = {"temperature": 1.25, "temperature_map": {"log_t_lo": math.log(0.95), "slope": -0.0021}}
+    assert train_entry.temperature_part(mapped) == "T 1.25, by evidence from 0.95 (slope -0.0021/nat)"
