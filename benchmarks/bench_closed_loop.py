@@ -2,7 +2,7 @@
 
     python benchmarks/bench_closed_loop.py RUN_DIR [--seeds 5] [--heldout-seeds 20] \
         [--latencies pi3 0.3] [--kinds blocks polygon] [--heldout-first 0] [--skip-paper] \
-        [--out bench_closed_loop.json]
+        [--confidence-floor 0] [--slow-factor 0.5] [--out bench_closed_loop.json]
 
 ``RUN_DIR`` is a training run folder (``policy.pt`` + ``metrics.json``; the device ``pi3``
 scales the ``ms_per_frame`` measured there). For each latency (``pi3``, another device file of
@@ -11,7 +11,8 @@ simulation seed ``0 .. seeds-1`` from the track's start, then one lap of each he
 procedural track ``KIND:SEED`` for ``SEED`` in ``heldout-first .. heldout-first + heldout-seeds - 1``.
 Seeds below ``spn_torch.lane.closed_loop.TUNING_SEEDS`` (1000) are evaluation tracks, never
 used for tuning: tune with ``--heldout-first 1000`` (and ``--skip-paper``, since the paper
-tracks are reported targets). Prints one line per
+tracks are reported targets). ``--confidence-floor`` / ``--slow-factor`` set the decision
+rule (:class:`deploy.decision.DecisionConfig`; defaults: the main job's). Prints one line per
 latency and group and a markdown table; writes every run's record to ``--out``.
 """
 
@@ -27,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from spn_torch.lane.closed_loop import ClosedLoopConfig, DeviceConfig, evaluate, load_device  # noqa: E402
 from spn_torch.lane.sim_tracks import PAPER_TRACKS  # noqa: E402
+from deploy.decision import DecisionConfig  # noqa: E402
 
 
 def device_of(spec: str) -> DeviceConfig:
@@ -49,8 +51,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kinds", nargs="+", default=["blocks", "polygon"])
     ap.add_argument("--latencies", nargs="+", default=["pi3", "0.3"])
     ap.add_argument("--timeout", type=float, default=3600.0, help="wall-clock limit per evaluation (s)")
+    ap.add_argument("--confidence-floor", type=float, default=0.0,
+                    help="decision rule: below this max probability the speed is scaled by --slow-factor (0 = off)")
+    ap.add_argument("--slow-factor", type=float, default=0.5, help="decision rule: speed scale while unsure")
     ap.add_argument("--out", type=Path, default=Path("bench_closed_loop.json"))
     args = ap.parse_args(argv)
+    try:
+        decision = DecisionConfig(confidence_floor=args.confidence_floor, slow_factor=args.slow_factor)
+    except ValueError as e:
+        print(f"--confidence-floor / --slow-factor: {e}", file=sys.stderr)
+        return 2
     policy = args.run_dir / "policy.pt"
     metrics_path = args.run_dir / "metrics.json"
     if not policy.is_file() or not metrics_path.is_file():
@@ -61,10 +71,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"--heldout-first must be >= 0, got {args.heldout_first}", file=sys.stderr)
         return 2
     paper = ClosedLoopConfig(tracks=() if args.skip_paper else PAPER_TRACKS, heldout_kinds=(), seeds=tuple(range(args.seeds)), distance_m=None, laps=1,
-                             start="zero", timeout_s=args.timeout)
+                             start="zero", timeout_s=args.timeout, decision=decision)
     heldout = ClosedLoopConfig(tracks=(), heldout_kinds=tuple(args.kinds), heldout_seeds=tuple(range(args.heldout_first, args.heldout_first + args.heldout_seeds)),
-                               seeds=(0,), distance_m=None, laps=1, heldout_start="zero", timeout_s=args.timeout)
+                               seeds=(0,), distance_m=None, laps=1, heldout_start="zero", timeout_s=args.timeout, decision=decision)
     results, rows = {}, []
+    if decision != DecisionConfig():
+        print(f"decision rule: confidence_floor {decision.confidence_floor}, slow_factor {decision.slow_factor}", flush=True)
     for spec in args.latencies:
         device = device_of(spec)
         for group, config in (("paper", paper), ("heldout", heldout)):
