@@ -229,11 +229,14 @@ class _Plan:
         for _, leaves in found:
             key = tuple(sorted(spn.cat_var[leaves].tolist()))
             share[key] = share.get(key, 0) + 1
-        chosen = [(c, leaves) for c, leaves in found if share[tuple(sorted(spn.cat_var[leaves].tolist()))] >= WIDE]
+        wide = [share[tuple(sorted(spn.cat_var[leaves].tolist()))] >= WIDE for _, leaves in found]
+        chosen = [f for f, w in zip(found, wide) if w]
+        narrow = sorted((f for f, w in zip(found, wide) if not w), key=lambda t: t[0])
         is_block = np.zeros(total, dtype=bool)
-        is_block[[c for c, _ in chosen]] = True
+        is_block[[c for c, _ in found]] = True
         blocks = [leaves for _, leaves in sorted(chosen, key=lambda t: t[0])]
-        block_cols = np.flatnonzero(is_block)
+        block_cols = np.array(sorted(c for c, _ in chosen), dtype=np.intp)
+        narrow_cols = np.array([c for c, _ in narrow], dtype=np.intp)
         needed = np.zeros(total, dtype=bool)  # read by a node that is not a block
         for cols, kid, par in edges:
             needed[kid[~is_block[cols[par]]]] = True
@@ -241,11 +244,12 @@ class _Plan:
         self.class_leaves = np.flatnonzero(dep[:n_cat])
         row = np.full(total, -1, dtype=np.intp)
         start = 0
-        for part in (self.leaves, np.arange(n_cat, spn.num_leaves), block_cols):
+        for part in (self.leaves, np.arange(n_cat, spn.num_leaves), block_cols, narrow_cols):
             row[part] = start + np.arange(len(part))
             start += len(part)
         self.free = _Stage(start)
         self._blocks(blocks)
+        self._narrow_blocks([leaves for _, leaves in narrow])
         for (cols, kid, par), (kind, n, child, extra) in zip(edges, spn.layers):
             keep = ~dep[cols] & ~is_block[cols]
             if keep.any():
@@ -310,6 +314,30 @@ class _Plan:
         self.bag_table = np.ascontiguousarray((np.concatenate(table) if table else np.zeros((0, width))).T)  # (width, rows)
         self.block_slot = slot
 
+    def _narrow_blocks(self, blocks: list[np.ndarray]) -> None:
+        """Blocks whose scope fewer than WIDE blocks share: table row ``(variable, value)`` holds
+        every such block's leaf on that variable, so a frame gathers one contiguous row per
+        variable and each block adds its entries (``np.add.reduceat`` over them in block order)."""
+        spn = self.spn
+        k1 = spn.max_categories + 1
+        leaves = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.intp)
+        row_var, pos = np.unique(spn.cat_var[leaves], return_inverse=True)
+        counts = np.bincount(pos, minlength=len(row_var))
+        width = int(counts.max()) if len(counts) else 1
+        order = np.argsort(pos, kind="stable")
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+        slot = np.empty(len(leaves), dtype=np.intp)  # each leaf's place among the gathered rows
+        slot[order] = pos[order] * width + (np.arange(len(leaves)) - first[pos[order]])
+        table = np.zeros((len(row_var), k1, width))  # (variable, value, slot); empty slots stay 0
+        r, c = np.divmod(slot, width)
+        table[r, :, c] = spn.extended[leaves]
+        self.narrow_var = row_var.astype(np.intp)
+        self.narrow_base = np.arange(len(row_var), dtype=np.intp) * k1
+        self.narrow_table = table.reshape(len(row_var) * k1, width)
+        self.narrow_slot = slot  # leaves in block order
+        sizes = np.array([len(b) for b in blocks], dtype=np.intp)
+        self.narrow_starts = (np.cumsum(sizes) - sizes).astype(np.intp)
+
     def run(self, x: np.ndarray, codes: np.ndarray, missing: np.ndarray, copies: int) -> np.ndarray:
         """Root log-values ``(batch, copies)``: copy ``c`` sets the class leaves to class value ``c``."""
         spn = self.spn
@@ -327,7 +355,16 @@ class _Plan:
         if len(self.bag_var) and batch:
             picked = np.take(self.bag_table, codes[:, self.bag_var] + self.bag_base, axis=1)  # (width, batch, bag rows)
             sums = np.add.reduceat(picked, self.bag_starts, axis=2).transpose(1, 2, 0).reshape(batch, -1)
-            inputs[n_leaf + n_g :] = sums[:, self.block_slot].T
+            inputs[n_leaf + n_g : n_leaf + n_g + len(self.block_slot)] = sums[:, self.block_slot].T
+        if len(self.narrow_starts) and batch:
+            at = n_leaf + n_g + len(self.block_slot)
+            if batch == 1:
+                rows = self.narrow_table[codes[0, self.narrow_var] + self.narrow_base]  # (vars, width)
+                inputs[at:, 0] = np.add.reduceat(rows.reshape(-1)[self.narrow_slot], self.narrow_starts)
+            else:  # node-major (vars * width, batch) rows, so the sums run over whole rows
+                rows = self.narrow_table[(codes[:, self.narrow_var] + self.narrow_base).T]  # (vars, batch, width)
+                leaves = rows.transpose(0, 2, 1).reshape(-1, batch)
+                inputs[at:] = np.add.reduceat(leaves[self.narrow_slot], self.narrow_starts, axis=0)
         free = self.free.run(inputs)
         if not self.root_in_spine:
             return np.repeat(free[self.root_row][:, None], copies, axis=1)

@@ -98,6 +98,13 @@ def test_fused_blocks_equal_the_product_layer() -> None:
         torch.testing.assert_close(fast, full, rtol=0, atol=1e-10)
         np.testing.assert_allclose(reference_log_value(graph, x.numpy()), fast.numpy(), atol=1e-9)
         np.testing.assert_allclose(NumpySPN(spn_arrays(spn)).log_value(x.numpy()), fast.numpy(), atol=1e-9)
+        # one frame at a time: the single-frame block paths (one scatter-add in torch, one row gather in numpy)
+        numpy_spn = NumpySPN(spn_arrays(spn))
+        one = torch.cat([spn(r) for r in x.split(1)])
+        torch.testing.assert_close(one, full, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(np.concatenate([numpy_spn.log_value(r) for r in x.numpy()[:, None]]), fast.numpy(), atol=1e-9)
+        assert any(type(b).__name__ == "RowBlocks" for b in spn.categorical.blocks)
+        assert len(numpy_spn.plan(-1).narrow_starts) > 0
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

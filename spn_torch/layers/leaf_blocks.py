@@ -205,6 +205,10 @@ class RowBlocks(nn.Module):
             bucket_widths.append(w)
             first += n
         target = [int(rows[b]) for b in blocks]
+        # single frames: every gathered slot added straight into its block's buffer row (padding
+        # slots hold 0 at every code and land on row 0, which holds log 1 = 0)
+        slot_row = np.zeros(len(row_var) * width, dtype=np.int64)
+        slot_row[slot] = np.repeat(np.asarray(target, dtype=np.int64), sizes)
         self.num_blocks: int = len(blocks)
         self.num_rows: int = len(row_var)
         self.width: int = width
@@ -217,6 +221,7 @@ class RowBlocks(nn.Module):
         self.register_buffer("row_leaf", torch.from_numpy(row_leaf))
         self.register_buffer("flat_slot", torch.tensor(flat, dtype=torch.long))
         self.register_buffer("target", torch.tensor(target, dtype=torch.long))
+        self.register_buffer("slot_row", torch.from_numpy(slot_row))
         self.register_buffer("table", torch.zeros(len(row_var) * self.stride, width, dtype=dtype))
 
     def refresh(self, extended: Tensor) -> None:
@@ -226,7 +231,21 @@ class RowBlocks(nn.Module):
         self.table.copy_(table_rows(extended, self.row_leaf, self.stride))
 
     def write(self, buf: Tensor, codes: Tensor) -> None:
-        """Write the block values into their rows of the node-major ``buf`` (codes ``(batch, num_vars)``)."""
+        """Write the block values into their rows of the node-major ``buf`` (codes ``(batch, num_vars)``).
+
+        A single frame takes one scatter-add of the gathered rows into ``buf`` (a fixed four
+        ops, whatever the blocks' sizes); a batch goes through the size buckets of :meth:`forward`.
+        """
+        if codes.shape[0] == 1 and buf.shape[1] == 1:
+            picked = codes.view(-1).index_select(0, self.row_var) + self.row_base
+            rows = self.table.index_select(0, picked)  # (rows, width)
+            flat = buf.view(-1)
+            if self.rows_in_order:
+                flat.narrow(0, self.first_row, self.num_blocks).zero_()
+            else:
+                flat.index_fill_(0, self.target, 0.0)
+            flat.index_add_(0, self.slot_row, rows.view(-1))
+            return
         if self.rows_in_order:
             buf.narrow(0, self.first_row, self.num_blocks).copy_(self.forward(codes))
         else:
