@@ -7,9 +7,11 @@ in evaluation order, root last. Everything is evaluated in float64.
 At load the runtime compiles the arrays into a plan (:class:`_Plan`), as the torch engine does:
 
 * values are node-major, ``(rows, batch)``, so each layer gathers whole rows;
-* products whose children are all categorical leaves ("blocks") and whose scope at least four
-  blocks share are grouped by scope and read straight from the codes: one gather from a
-  per-group table and one ``np.add.reduceat`` per pass, without writing the leaves;
+* products whose children are all categorical leaves ("blocks") are read straight from the
+  codes, without writing their leaves: blocks whose scope at least four blocks share are
+  grouped by scope (one gather from a per-group table and one ``np.add.reduceat`` per pass),
+  the others read one row per variable holding all their leaves on it, then one
+  ``np.add.reduceat`` over each block's entries;
 * for the class posterior, the nodes whose scope holds the class variable (the *spine*) are
   evaluated once per class value over copies of the rows they read, everything else once per
   frame. Other products use ``np.add.reduceat`` over children sorted by parent, sums a stable
@@ -214,8 +216,8 @@ class _Plan:
             dep[cols] = hit
             edges.append((cols, kid, par))
             col += n
-        # blocks: free products of categorical leaves whose scope at least WIDE blocks share
-        # (narrower ones stay products over their leaves: a group table would be mostly padding)
+        # blocks: free products of categorical leaves; those whose scope at least WIDE blocks share
+        # get group tables, narrower ones per-variable rows (a group table would be mostly padding)
         found: list[tuple[int, np.ndarray]] = []
         for (cols, kid, par), (kind, n, _, _) in zip(edges, spn.layers):
             if kind != "product":
