@@ -67,6 +67,8 @@ class CategoricalLeafLayer(nn.Module):
         block_leaves = block_leaves or []
         rows = np.asarray(block_rows if block_rows is not None else range(len(block_leaves)), dtype=np.int64)
         self.num_blocks: int = len(block_leaves)
+        self.block_first: int = int(rows.min()) if len(rows) else 0
+        self.blocks_contiguous: bool = bool(len(rows)) and bool((np.sort(rows) == self.block_first + np.arange(len(rows))).all())
         # wide groups (many blocks per scope): one table row per (scope variable, value) and group;
         # narrow ones: one row per variable, then fixed bags (see leaf_blocks)
         self.blocks = nn.ModuleList([
@@ -105,9 +107,16 @@ class CategoricalLeafLayer(nn.Module):
         return self
 
     def write_blocks(self, buf: Tensor, codes: Tensor) -> None:
-        """Write every fused block's value into its row of ``buf`` from codes ``(batch, num_vars)``."""
+        """Write every fused block's value into its row of ``buf`` from codes ``(batch, num_vars)``.
+
+        A single frame first sets all block rows to 0 with one fill (they are one contiguous
+        range), so tables that add into their rows need not clear them one by one.
+        """
+        zeroed = codes.shape[0] == 1 and buf.shape[1] == 1 and self.blocks_contiguous
+        if zeroed:
+            buf.narrow(0, self.block_first, self.num_blocks).zero_()
         for blocks in self.blocks:
-            blocks.write(buf, codes)
+            blocks.write(buf, codes, zeroed)
 
     def write(self, buf: Tensor, offset: int, codes_t: Tensor, count: int, semiring: Semiring) -> None:
         """Write the log-values of the first ``count`` leaves into ``buf[offset : offset + count]``.

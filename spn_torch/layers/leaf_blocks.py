@@ -118,8 +118,9 @@ class LeafBlocks(nn.Module):
             return
         self.table.copy_(table_rows(extended, self.row_leaf, self.stride))
 
-    def write(self, buf: Tensor, codes: Tensor) -> None:
-        """Write the block values into their rows of the node-major ``buf`` (codes ``(batch, num_vars)``)."""
+    def write(self, buf: Tensor, codes: Tensor, zeroed: bool = False) -> None:
+        """Write the block values into their rows of the node-major ``buf`` (codes ``(batch, num_vars)``;
+        ``zeroed``: those rows already hold 0, unused here)."""
         if self.rows_in_order:
             buf.narrow(0, self.first_row, self.num_blocks).copy_(self.forward(codes))
         else:
@@ -230,17 +231,20 @@ class RowBlocks(nn.Module):
             return
         self.table.copy_(table_rows(extended, self.row_leaf, self.stride))
 
-    def write(self, buf: Tensor, codes: Tensor) -> None:
+    def write(self, buf: Tensor, codes: Tensor, zeroed: bool = False) -> None:
         """Write the block values into their rows of the node-major ``buf`` (codes ``(batch, num_vars)``).
 
-        A single frame takes one scatter-add of the gathered rows into ``buf`` (a fixed four
-        ops, whatever the blocks' sizes); a batch goes through the size buckets of :meth:`forward`.
+        A single frame takes one scatter-add of the gathered rows into ``buf`` (a fixed handful
+        of ops, whatever the blocks' sizes; ``zeroed``: the caller has set the blocks' rows to 0);
+        a batch goes through the size buckets of :meth:`forward`.
         """
         if codes.shape[0] == 1 and buf.shape[1] == 1:
             picked = codes.view(-1).index_select(0, self.row_var) + self.row_base
             rows = self.table.index_select(0, picked)  # (rows, width)
             flat = buf.view(-1)
-            if self.rows_in_order:
+            if zeroed:
+                pass
+            elif self.rows_in_order:
                 flat.narrow(0, self.first_row, self.num_blocks).zero_()
             else:
                 flat.index_fill_(0, self.target, 0.0)
