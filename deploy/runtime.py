@@ -30,7 +30,8 @@ def frozen_copy(module: Any) -> Any:
     ``probs_and_evidence`` (kept when present), which saves the interpreter's attribute and list
     look-ups (about 5 % of a single frame of the default policy, docs/benchmarks.md). Numerics
     are untouched (``optimize_numerics=False``). A module that cannot be frozen (e.g. an
-    archive from an older torch) is returned as it is."""
+    archive from an older torch) is returned as it is, with a RuntimeWarning that says why (the
+    calls are then a few per cent slower, never different)."""
     import warnings
 
     import torch
@@ -40,7 +41,10 @@ def frozen_copy(module: Any) -> Any:
         with warnings.catch_warnings():  # torch 2.x marks TorchScript freezing deprecated; it still works
             warnings.simplefilter("ignore", DeprecationWarning)
             return torch.jit.freeze(module, preserved_attrs=preserved, optimize_numerics=False)
-    except (RuntimeError, AttributeError, TypeError):
+    except (RuntimeError, AttributeError, TypeError) as err:
+        first_line = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        warnings.warn(f"policy not frozen, running the scripted module as loaded: {first_line}", RuntimeWarning,
+                      stacklevel=2)
         return module
 
 

@@ -136,3 +136,14 @@ def test_torch_runtime_runs_a_frozen_copy(tmp_path: Path) -> None:
         (p1, e1), (p2, e2) = frozen.predict_with_evidence(batch), plain.predict_with_evidence(batch)
         np.testing.assert_array_equal(p1, p2)
         np.testing.assert_array_equal(e1, e2)
+
+
+def test_frozen_copy_warns_when_it_cannot_freeze() -> None:
+    """A module torch cannot freeze is run as it is, and the caller is told why (not silently)."""
+    import torch
+
+    from deploy.runtime import frozen_copy
+
+    module = torch.nn.Linear(2, 2)  # not a ScriptModule: torch.jit.freeze refuses it
+    with pytest.warns(RuntimeWarning, match="policy not frozen"):
+        assert frozen_copy(module) is module
