@@ -6,7 +6,9 @@ frame (``frame_features/2``; files of version 1, without the edge grid, are scor
 ``policy.npz`` as ``appearance_version``, ``appearance_grid`` (rows, cols),
 ``appearance_mean`` ``(d,)``, ``appearance_whiten`` (``(d,)`` per-feature inverse standard
 deviations, or ``(d, d)`` the inverse lower Cholesky factor of the covariance) and
-``appearance_log_norm``. A policy file without these arrays has no appearance model (0).
+``appearance_log_norm``, and for a low-rank-plus-diagonal model ``appearance_lowrank`` ``(k, d)``
+(the quadratic form is then ``|u|^2 - |lowrank u|^2``, ``u`` the whitened features; files
+without it: ``|u|^2``). A policy file without these arrays has no appearance model (0).
 """
 
 from __future__ import annotations
@@ -85,8 +87,15 @@ class NumpyAppearance:
         if self.mean.shape != (d,) or self.whiten.shape not in ((d,), (d, d)):
             raise PolicyFormatError(f"{source}: appearance_mean {self.mean.shape} / appearance_whiten {self.whiten.shape} "
                                     f"do not fit the grid's {d} features")
+        self.lowrank = np.asarray(arrays["appearance_lowrank"], dtype=np.float64) if "appearance_lowrank" in arrays else None
+        if self.lowrank is not None and (self.lowrank.ndim != 2 or self.lowrank.shape[1] != d or self.whiten.ndim != 1):
+            raise PolicyFormatError(f"{source}: appearance_lowrank {self.lowrank.shape} must be (k, {d}) beside a ({d},) "
+                                    "appearance_whiten")
 
     def __call__(self, frames: np.ndarray) -> np.ndarray:
         centred = frame_features(frames, self.rows, self.cols, self.edges) - self.mean[None]
         u = centred * self.whiten[None] if self.whiten.ndim == 1 else centred @ self.whiten.T
+        if self.lowrank is not None:
+            p = u @ self.lowrank.T
+            return -0.5 * ((u * u).sum(1) - (p * p).sum(1)) - self.log_norm
         return -0.5 * (u * u).sum(1) - self.log_norm

@@ -14,7 +14,7 @@ from deploy.spec import PolicyFormatError
 from spn_torch.lane.frame_stats import (FrameAppearance, check_grid, fit_frame_appearance, frame_features,
                                         num_features)
 from spn_torch.lane.policy import SPNPolicy, export_policy
-from spn_torch.layers.gaussian import MultivariateGaussian, fit_multivariate_gaussian
+from spn_torch.layers.gaussian import MultivariateGaussian, fit_low_rank_gaussian, fit_multivariate_gaussian
 
 
 def lit_frames(n: int, seed: int, light: float = 1.0) -> np.ndarray:
@@ -74,6 +74,50 @@ def test_fit_is_maximum_likelihood_and_regularized():
         fit_multivariate_gaussian(z, shrinkage=1.5)
     with pytest.raises(ValueError, match="finite"):
         fit_multivariate_gaussian(torch.full((3, 2), float("nan")))
+
+
+def test_low_rank_gaussian_is_the_gaussian_of_its_covariance():
+    rng = np.random.default_rng(2)
+    mean, var = torch.from_numpy(rng.normal(size=6)), torch.from_numpy(rng.uniform(0.5, 2.0, 6))
+    basis = torch.linalg.qr(torch.from_numpy(rng.normal(size=(6, 2))))[0].t()  # (2, 6) orthonormal rows
+    gain = torch.tensor([4.0, 0.5], dtype=torch.float64)
+    g = MultivariateGaussian(mean, var, basis, gain)
+    assert g.rank == 2 and g.diagonal
+    root = var.sqrt()
+    cov = root[:, None] * (torch.eye(6, dtype=torch.float64) + basis.t() @ torch.diag(gain) @ basis) * root[None]
+    z = torch.from_numpy(rng.normal(size=(9, 6)))
+    ref = torch.distributions.MultivariateNormal(mean, covariance_matrix=cov).log_prob(z)
+    torch.testing.assert_close(g(z), ref, rtol=0, atol=1e-10)
+    torch.testing.assert_close(torch.jit.script(g)(z), ref, rtol=0, atol=1e-10)
+    with pytest.raises(ValueError, match="orthonormal"):
+        MultivariateGaussian(mean, var, basis * 2.0, gain)
+    with pytest.raises(ValueError, match="factor_gain"):
+        MultivariateGaussian(mean, var, basis, -gain)
+
+
+def test_low_rank_fit_is_ppca_capped_and_shrunk():
+    """No cap and no shrinkage: the ML probabilistic PCA of the standardized rows (it beats the
+    diagonal model on correlated rows); shrinkage 1 is the diagonal model; the cap bounds the
+    variance along the strongest direction."""
+    rng = np.random.default_rng(3)
+    common = rng.normal(size=(500, 1))
+    z = torch.from_numpy(common @ np.ones((1, 5)) + 0.3 * rng.normal(size=(500, 5)))
+    diag = fit_multivariate_gaussian(z, shrinkage=1.0)
+    ml = fit_low_rank_gaussian(z, 1, max_ratio=1e9, shrinkage=0.0)
+    u = (z - z.mean(0)) / z.std(0, unbiased=False)
+    evals, evecs = np.linalg.eigh(u.numpy().T @ u.numpy() / 500)
+    s2 = evals[:4].mean()
+    c = evecs[:, -1:] @ np.diag([evals[-1] - s2]) @ evecs[:, -1:].T + s2 * np.eye(5)
+    sd = z.std(0, unbiased=False).numpy()
+    ref = torch.distributions.MultivariateNormal(z.mean(0), covariance_matrix=torch.from_numpy(sd[:, None] * c * sd[None])).log_prob(z)
+    torch.testing.assert_close(ml(z), ref, rtol=0, atol=1e-8)
+    assert float(ml(z).mean()) > float(diag(z).mean()) + 1.0
+    torch.testing.assert_close(fit_low_rank_gaussian(z, 1, shrinkage=1.0)(z), diag(z), rtol=0, atol=1e-9)
+    capped = fit_low_rank_gaussian(z, 1, max_ratio=2.0, shrinkage=0.0)
+    along = z.mean(0) + 3.0 * torch.from_numpy(sd)  # three standard deviations along the common direction
+    assert float(capped(along[None])) < float(ml(along[None]))
+    with pytest.raises(ValueError, match="rank"):
+        fit_low_rank_gaussian(z, 5)
 
 
 # ------------------------------------------------------------------ features
@@ -178,6 +222,16 @@ def test_exported_files_agree_and_old_files_load(policies, tmp_path):
                           "appearance_mean": g1.mean.numpy(), "appearance_whiten": g1.whiten.numpy(),
                           "appearance_log_norm": np.array(g1.log_norm)}, "v1.npz")
     np.testing.assert_allclose(v1(x), g1(torch.from_numpy(np_features(x, 15, 16, edges=False))).numpy(), rtol=0, atol=1e-9)
+    # a file of the diagonal model (version 2, no appearance_lowrank) scores as written
+    diag = fit_frame_appearance(frames1, rank=0)
+    assert diag.describe()["covariance"] == "diagonal" and "appearance_lowrank" not in diag.arrays()
+    np.testing.assert_allclose(NumpyAppearance(diag.arrays(), "diag.npz")(x), diag(torch.from_numpy(x)).numpy(), rtol=0, atol=1e-9)
+    assert with_app.appearance.describe()["rank"] == 40
+    with np.load(npz) as data:
+        wrong = {k: data[k] for k in data.files if k.startswith("appearance_")}
+    wrong["appearance_lowrank"] = wrong["appearance_lowrank"][:, :10]
+    with pytest.raises(PolicyFormatError, match="appearance_lowrank"):
+        NumpyAppearance(wrong, "wrong.npz")
     bad = dict(arrays, appearance_version=np.array("frame_features/2"), appearance_grid=np.array([7, 16]))
     with pytest.raises(PolicyFormatError, match="appearance"):
         NumpyAppearance(bad, "bad.npz")

@@ -4,7 +4,7 @@ The default preprocessing binarizes every frame (Otsu), so the pixel network nev
 light level, the colours or the contrast of a frame: a dark frame binarizes like a bright one.
 :func:`frame_features` condenses the raw frame into appearance features, and
 :class:`FrameAppearance` models them with a Gaussian
-(:class:`~spn_torch.layers.gaussian.MultivariateGaussian`, diagonal) beside the pixel network: the
+(:class:`~spn_torch.layers.gaussian.MultivariateGaussian`, low rank plus diagonal) beside the pixel network: the
 policy's frame model is the product ``P(pixels) * p(features)``, an SPN whose root product has
 the pixel network and the Gaussian as children, so ``log P(frame) = log P(pixels) + log
 p(features)`` (docs/probabilistic.md, "Out-of-distribution detection"). The class posterior
@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from spn_torch.layers.gaussian import MultivariateGaussian, fit_multivariate_gaussian
+from spn_torch.layers.gaussian import MultivariateGaussian, fit_low_rank_gaussian, fit_multivariate_gaussian
 
 GLOBAL_NAMES: List[str] = ["grey_std", "otsu_threshold", "otsu_separation", "top_minus_bottom"]
 #: version 2 added the edge-energy grid (version 1: colour grid and global statistics only)
@@ -48,6 +48,13 @@ EDGE_FLOOR = 1.0 / 255.0
 #: shifts other than those of the issue's targets (docs/probabilistic.md)
 DEFAULT_GRID: Tuple[int, int] = (15, 16)
 DEFAULT_SHRINKAGE = 1.0
+#: the default low-rank part (2026-12-22): 40 factors of the standardized features, each
+#: eigenvalue capped at 3, shrunk 0.4 towards the diagonal model; chosen on hand / dark frames of
+#: tuning seeds 3000-3002 and false alarms on unseen worlds, training seeds 0-2
+#: (docs/probabilistic.md). ``rank=0`` gives the diagonal model of version 2.
+DEFAULT_RANK = 40
+DEFAULT_MAX_RATIO = 3.0
+DEFAULT_LOW_RANK_SHRINKAGE = 0.4
 
 
 def num_features(grid: Tuple[int, int]) -> int:
@@ -132,8 +139,9 @@ class FrameAppearance(nn.Module):
         """JSON-ready summary for the metadata and ``metrics.json``."""
         if not self.enabled:
             return {"enabled": False}
+        cov = ("low rank + diagonal" if self.density.rank else "diagonal") if self.density.diagonal else "full"
         return {"enabled": True, "features": FEATURES_VERSION, "grid": [self.grid_rows, self.grid_cols],
-                "num_features": int(self.density.dim), "covariance": "diagonal" if self.density.diagonal else "full"}
+                "num_features": int(self.density.dim), "covariance": cov, "rank": int(self.density.rank)}
 
     def arrays(self) -> Dict[str, np.ndarray]:
         """The arrays ``policy.npz`` carries for ``deploy/numpy_frame_stats.py`` (empty when disabled)."""
@@ -143,16 +151,25 @@ class FrameAppearance(nn.Module):
                 "appearance_grid": np.array([self.grid_rows, self.grid_cols], dtype=np.int64),
                 "appearance_mean": self.density.mean.numpy().astype(np.float64),
                 "appearance_whiten": self.density.whiten.numpy().astype(np.float64),
-                "appearance_log_norm": np.array(self.density.log_norm, dtype=np.float64)}
+                "appearance_log_norm": np.array(self.density.log_norm, dtype=np.float64),
+                **({"appearance_lowrank": self.density.lowrank.numpy().astype(np.float64)} if self.density.rank else {})}
 
 
 def fit_frame_appearance(frames: np.ndarray, grid: Tuple[int, int] = DEFAULT_GRID,
-                         shrinkage: float = DEFAULT_SHRINKAGE, batch: int = 512) -> FrameAppearance:
-    """Maximum-likelihood :class:`FrameAppearance` of uint8 frames ``(n, 45, 80, 3)`` (training frames)."""
+                         shrinkage: float = DEFAULT_SHRINKAGE, batch: int = 512, rank: int = DEFAULT_RANK,
+                         max_ratio: float = DEFAULT_MAX_RATIO,
+                         low_rank_shrinkage: float = DEFAULT_LOW_RANK_SHRINKAGE) -> FrameAppearance:
+    """:class:`FrameAppearance` of uint8 frames ``(n, 45, 80, 3)`` (training frames), closed form.
+
+    ``rank > 0``: low rank plus diagonal (:func:`~spn_torch.layers.gaussian.fit_low_rank_gaussian`
+    with ``max_ratio`` and ``low_rank_shrinkage``; ``shrinkage`` unused); ``rank = 0``: the
+    maximum-likelihood Gaussian shrunk by ``shrinkage`` towards its diagonal (1: diagonal)."""
     check_grid(grid)
     frames = np.asarray(frames)
     if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[1:] != (45, 80, 3) or len(frames) < 2:
         raise ValueError(f"fit_frame_appearance needs uint8 frames (n >= 2, 45, 80, 3), got {frames.dtype} {frames.shape}")
     feats = torch.cat([frame_features(torch.from_numpy(np.ascontiguousarray(frames[i : i + batch])), int(grid[0]), int(grid[1]))
                        for i in range(0, len(frames), batch)])
+    if rank > 0:
+        return FrameAppearance(fit_low_rank_gaussian(feats, rank, max_ratio, low_rank_shrinkage), grid)
     return FrameAppearance(fit_multivariate_gaussian(feats, shrinkage), grid)

@@ -69,12 +69,23 @@ class MultivariateGaussian(nn.Module):
     ``dim = 0`` is the empty density (log 1 = 0 for every row): the placeholder of a model that
     has none.
 
+    Low rank plus diagonal (``factor_basis`` given, ``cov`` then the ``(dim,)`` diagonal ``S``):
+    ``cov = S^1/2 (I + B^T diag(gain) B) S^1/2`` with ``B`` ``(rank, dim)`` orthonormal rows and
+    ``gain >= 0`` ``(rank,)``. By Woodbury the inverse is ``S^-1/2 (I - B^T diag(gain / (1 +
+    gain)) B) S^-1/2``, so with ``u = S^-1/2 (z - mean)`` (``whiten`` the ``(dim,)`` scales) a
+    pass is ``|u|^2 - |F u|^2``, ``F = diag(sqrt(gain / (1 + gain))) B`` (the buffer
+    ``lowrank``, ``(rank, dim)``): ``rank * dim`` multiply-adds beside the diagonal model's
+    ``dim``, and ``log det cov = sum log S + sum log(1 + gain)``.
+
     Args:
         mean: ``(dim,)``.
         cov: ``(dim, dim)`` symmetric positive definite, or ``(dim,)`` variances (diagonal).
+        factor_basis: ``(rank, dim)`` orthonormal rows, or None (no low-rank part).
+        factor_gain: ``(rank,)`` non-negative gains (with ``factor_basis``).
     """
 
-    def __init__(self, mean: Tensor, cov: Tensor) -> None:
+    def __init__(self, mean: Tensor, cov: Tensor, factor_basis: Tensor | None = None,
+                 factor_gain: Tensor | None = None) -> None:
         super().__init__()
         mean = mean.to(torch.float64).reshape(-1)
         dim = int(mean.shape[0])
@@ -95,8 +106,23 @@ class MultivariateGaussian(nn.Module):
         else:
             whiten = torch.zeros(0, 0, dtype=torch.float64)
             log_norm = 0.0
+        lowrank = torch.zeros(0, dim, dtype=torch.float64)
+        if factor_basis is not None:
+            if not self.diagonal or factor_gain is None:
+                raise ValueError("MultivariateGaussian: factor_basis needs (dim,) variances and factor_gain")
+            basis = factor_basis.to(torch.float64)
+            gain = factor_gain.to(torch.float64).reshape(-1)
+            rank = int(gain.shape[0])
+            if basis.shape != (rank, dim) or not bool((gain >= 0).all()):
+                raise ValueError(f"MultivariateGaussian: factor_basis must be ({rank}, {dim}) and factor_gain >= 0")
+            if rank and not torch.allclose(basis @ basis.t(), torch.eye(rank, dtype=torch.float64), atol=1e-8):
+                raise ValueError("MultivariateGaussian: factor_basis rows must be orthonormal")
+            lowrank = (gain / (1.0 + gain)).sqrt().unsqueeze(1) * basis
+            log_norm += float(0.5 * torch.log1p(gain).sum())
+        self.rank: int = int(lowrank.shape[0])
         self.register_buffer("mean", mean.clone())
         self.register_buffer("whiten", whiten)
+        self.register_buffer("lowrank", lowrank)
         self.log_norm: float = log_norm
 
     def forward(self, z: Tensor) -> Tensor:
@@ -105,6 +131,8 @@ class MultivariateGaussian(nn.Module):
             return torch.zeros(z.shape[0], dtype=torch.float64)
         centred = z.to(torch.float64) - self.mean.unsqueeze(0)
         u = centred * self.whiten.unsqueeze(0) if self.diagonal else centred @ self.whiten.t()
+        if self.rank > 0:  # low rank plus diagonal: |u|^2 - |F u|^2
+            return -0.5 * ((u * u).sum(1) - (u @ self.lowrank.t()).pow(2).sum(1)) - self.log_norm
         return -0.5 * (u * u).sum(1) - self.log_norm
 
 
@@ -133,3 +161,37 @@ def fit_multivariate_gaussian(z: Tensor, shrinkage: float = 0.0, min_var: float 
     cov = (1.0 - shrinkage) * s
     cov = cov - torch.diag(torch.diagonal(cov)) + torch.diag(var)  # diagonal: the floored variances
     return MultivariateGaussian(mean, cov)
+
+
+def fit_low_rank_gaussian(z: Tensor, rank: int, max_ratio: float = 3.0, shrinkage: float = 0.5,
+                          min_var: float = 1e-8) -> MultivariateGaussian:
+    """A low-rank-plus-diagonal :class:`MultivariateGaussian` of rows ``z`` ``(n, dim)``, closed form.
+
+    Probabilistic PCA of the standardized rows: with ``v`` the per-feature variances (floored at
+    ``min_var``), ``C`` the correlation matrix of ``u = (z - mean) / sqrt(v)`` and ``l_1 >= l_2
+    >= ...`` its eigenvalues (eigenvectors the rows of ``B``), the ML model keeps ``rank`` of
+    them and gives the rest their mean ``s2``. Two regularizers: each kept eigenvalue is capped
+    at ``max_ratio`` (a direction of the training frames' spread, such as the light level, may
+    not swallow a shift along it) and everything is shrunk towards the diagonal model,
+    ``l -> (1 - shrinkage) l + shrinkage``, ``s2`` likewise (``shrinkage = 1``: the diagonal
+    model). Covariance ``v^1/2 (s2 I + B^T diag(l - s2) B) v^1/2``.
+    """
+    z = z.to(torch.float64)
+    if z.dim() != 2 or z.shape[0] < 2:
+        raise ValueError(f"fit_low_rank_gaussian needs (n >= 2, dim) rows, got {tuple(z.shape)}")
+    dim = int(z.shape[1])
+    if not 0 <= int(rank) < dim:
+        raise ValueError(f"rank must be in [0, {dim}), got {rank}")
+    if not 0.0 <= shrinkage <= 1.0 or not max_ratio >= 1.0 or not min_var > 0:
+        raise ValueError(f"need 0 <= shrinkage <= 1, max_ratio >= 1, min_var > 0; got {shrinkage}, {max_ratio}, {min_var}")
+    if not bool(torch.isfinite(z).all()):
+        raise ValueError("fit_low_rank_gaussian: rows must be finite")
+    rank = int(rank)
+    mean = z.mean(0)
+    var = (z - mean).pow(2).mean(0).clamp_min(min_var)
+    u = (z - mean) / var.sqrt()
+    evals, evecs = torch.linalg.eigh(u.t() @ u / z.shape[0])  # ascending
+    evals, evecs = evals.flip(0).clamp_min(0.0), evecs.flip(1)
+    s2 = (1.0 - shrinkage) * float(evals[rank:].mean()) + shrinkage
+    kept = ((1.0 - shrinkage) * evals[:rank].clamp_max(max_ratio) + shrinkage).clamp_min(s2)
+    return MultivariateGaussian(mean, var * s2, evecs[:, :rank].t().contiguous(), kept / s2 - 1.0)
