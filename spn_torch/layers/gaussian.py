@@ -192,6 +192,6 @@ def fit_low_rank_gaussian(z: Tensor, rank: int, max_ratio: float = 3.0, shrinkag
     u = (z - mean) / var.sqrt()
     evals, evecs = torch.linalg.eigh(u.t() @ u / z.shape[0])  # ascending
     evals, evecs = evals.flip(0).clamp_min(0.0), evecs.flip(1)
-    s2 = (1.0 - shrinkage) * float(evals[rank:].mean()) + shrinkage
+    s2 = max((1.0 - shrinkage) * float(evals[rank:].mean()) + shrinkage, 1e-6)  # fewer rows than features: floored
     kept = ((1.0 - shrinkage) * evals[:rank].clamp_max(max_ratio) + shrinkage).clamp_min(s2)
     return MultivariateGaussian(mean, var * s2, evecs[:, :rank].t().contiguous(), kept / s2 - 1.0)
