@@ -40,10 +40,19 @@ def summary_line(m: dict) -> str:
         f"accuracy {m['accuracy']:.3f} (train {m['train_accuracy']:.3f}"
         + (f", validation {val:.3f}" if val is not None else "") + ") | "
         f"ECE {cal.get('ece_raw', float('nan')):.3f} -> {cal.get('ece', float('nan')):.3f} ({temperature_part(cal)}) | "
-        f"{m['ms_per_frame']:.3f} ms/frame | structure {m['structure_seconds']:.1f} s, weights {m['weight_seconds']:.1f} s, "
+        f"{m['ms_per_frame']:.3f} ms/frame | structure {m['structure_seconds']:.1f} s, weights {m['weight_seconds']:.1f} s"
+        + restart_part(m.get("restarts")) + ", "
         f"total {m['total_seconds']:.1f} s | sum nodes {m.get('sum_nodes')}, edges {m['edges']}"
         + closed_loop_part(m.get("closed_loop")) + f" | {m['policy']}"
     )
+
+
+def restart_part(rs: dict | None) -> str:
+    """`` (restart 2 of 4 by val_acc, 0.702 / 0.688 / 0.712 / 0.695)`` when ``weights.restarts`` > 1."""
+    if not rs:
+        return ""
+    scores = " / ".join(f"{r[rs['select']]:.3f}" for r in rs["runs"])
+    return f" (restart {rs['chosen']} of {len(rs['runs'])} by {rs['select']}: {scores}; all {rs['seconds']:.1f} s)"
 
 
 def temperature_part(cal: dict) -> str:

@@ -15,3 +15,6 @@ em_objective: ${oc.select:structure.weights.em.em_objective,joint}   # joint: lo
 em_ebw: ${oc.select:structure.weights.em.em_ebw,2.0}   # EBW constant E of em_objective=conditional (> 0; larger: smaller steps)
 em_warmup: ${oc.select:structure.weights.em.em_warmup,0}   # epochs of joint hard EM before the conditional updates
 em_class_scores: ${oc.select:structure.weights.em.em_class_scores,sum}   # sum: classify by log P(x, y); max: by the max-product class scores (as hd)
+restarts: 1          # weight-learning runs from init seeds seed + 1000 k on the same frames; the best restart_select score is kept
+first_restart: 0     # k of the first restart (with restarts=1: train restart k alone)
+restart_select: val_acc   # val_acc (ties: val_cll) | val_cll

@@ -115,14 +115,17 @@ def network_metrics(spn: torch.nn.Module) -> dict[str, int]:
             "sum_weights": sum_weights, "parameters": sum_weights + leaf_entries}
 
 
-def _fit(name: str, conf: Any, cfg: Mapping[str, Any], levels: dict, labels: dict, pre: Preprocess, writer: Any) -> dict:
-    """Structure + weights of one candidate: the network, how to save it and the timings."""
+def _fit(name: str, conf: Any, cfg: Mapping[str, Any], levels: dict, labels: dict, pre: Preprocess, writer: Any,
+         restart: int = 0) -> dict:
+    """Structure + weights of one candidate from the init seed of ``restart`` (restart 0: the
+    run's ``seed``): the network, how to save it and the timings."""
     from spn_torch.learning import train_weights
     from spn_torch.structure import learn_structure
 
-    seed = int(cfg.get("seed", 0))
     progress = bool(cfg.get("progress", False))
     wcfg = weights_config(cfg)
+    seed = wcfg.restart_seed(restart)
+    wcfg = wcfg.with_(seed=seed) if seed != wcfg.seed else wcfg
     dtype = {"float32": torch.float32, "float64": torch.float64}.get(str(cfg["model"].get("dtype", "float32")))
     if dtype is None:
         raise ConfigError(f"model.dtype must be float32 or float64, got {cfg['model'].get('dtype')!r}")
@@ -145,7 +148,41 @@ def _fit(name: str, conf: Any, cfg: Mapping[str, Any], levels: dict, labels: dic
     out.update(spn=spn, comp=comp, history=history, weights=wcfg, weight_seconds=time.perf_counter() - t0)
     best = history.best_epoch
     out["val_acc"], out["val_cll"] = history.val_acc[best], history.val_cll[best]
+    out["restart"], out["init_seed"] = int(restart), int(seed)
     return out
+
+
+def restart_score(fit: Mapping[str, Any], select: str) -> Tuple[float, float]:
+    """The sort key a restart is chosen by (larger is better): ``(val_acc, val_cll)`` for
+    ``select="val_acc"``, ``(val_cll, val_acc)`` for ``"val_cll"``."""
+    acc, cll = float(fit["val_acc"]), float(fit["val_cll"])
+    return (acc, cll) if select == "val_acc" else (cll, acc)
+
+
+def _fit_restarts(name: str, conf: Any, cfg: Mapping[str, Any], levels: dict, labels: dict, pre: Preprocess,
+                  writer: Any) -> Tuple[dict, list]:
+    """``weights.restarts`` fits of one candidate (restarts ``first_restart ..``), each from the
+    same global torch RNG state; returns the fit with the best ``weights.restart_select`` score
+    (first on ties), with the RNG state that fit left, and one record per restart."""
+    wcfg = weights_config(cfg)
+    ks = range(wcfg.first_restart, wcfg.first_restart + wcfg.restarts)
+    if wcfg.restarts == 1:
+        fit = _fit(name, conf, cfg, levels, labels, pre, writer, restart=ks[0])
+        return fit, []
+    if not len(labels["valid"]):
+        raise ConfigError("weights.restarts > 1 needs a validation split (data.validation_fraction > 0)")
+    start_state, best, records = torch.get_rng_state(), None, []
+    for k in ks:
+        torch.set_rng_state(start_state)
+        fit = _fit(name, conf, cfg, levels, labels, pre, None, restart=k)
+        fit["rng_state"] = torch.get_rng_state()
+        records.append({"restart": k, "init_seed": fit["init_seed"], "val_acc": float(fit["val_acc"]),
+                        "val_cll": float(fit["val_cll"]), "best_epoch": int(fit["history"].best_epoch),
+                        "seconds": fit["structure_seconds"] + fit["weight_seconds"]})
+        if best is None or restart_score(fit, wcfg.restart_select) > restart_score(best, wcfg.restart_select):
+            best = fit
+    torch.set_rng_state(best.pop("rng_state"))
+    return best, records
 
 
 def train_spn(cfg: Mapping[str, Any], levels: dict[str, torch.Tensor], labels: dict[str, np.ndarray],
@@ -154,6 +191,10 @@ def train_spn(cfg: Mapping[str, Any], levels: dict[str, torch.Tensor], labels: d
 
     With ``structure.search`` every candidate is trained and the one with the best validation
     accuracy (ties: validation CLL) is kept; ``metrics["structure_search"]`` lists them all.
+    With ``weights.restarts`` N > 1 each candidate is trained N times on the same frames from the
+    init seeds ``seed + 1000 k`` (structure and weights) and the restart with the best
+    ``weights.restart_select`` score is kept; ``metrics["restarts"]`` lists every restart's
+    scores and the chosen index.
 
     Args:
         levels / labels: ``train`` (possibly augmented) and ``valid`` preprocessed frames
@@ -167,18 +208,26 @@ def train_spn(cfg: Mapping[str, Any], levels: dict[str, torch.Tensor], labels: d
         raise ConfigError("structure.search needs a validation split (data.validation_fraction > 0)")
     best, tried = None, []
     for overrides, conf in cands:
-        fit = _fit(name, conf, cfg, levels, labels, pre, writer if len(cands) == 1 else None)
+        fit, restarts = _fit_restarts(name, conf, cfg, levels, labels, pre, writer if len(cands) == 1 else None)
         stats = fit["result"].stats
         tried.append({"overrides": overrides, "val_acc": fit["val_acc"], "val_cll": fit["val_cll"],
                       "sum_nodes": network_metrics(fit["spn"])["sum_nodes"], "nodes": int(stats.get("nodes", 0)),
                       "seconds": fit["structure_seconds"] + fit["weight_seconds"]})
+        if restarts:
+            tried[-1]["restarts"] = restarts
         if best is None or (fit["val_acc"], fit["val_cll"]) > (best["val_acc"], best["val_cll"]):
             best = fit
             best["overrides"] = overrides
+            best["restart_records"] = restarts
     if len(cands) > 1:
         metrics["structure_search"] = tried
         metrics["structure_search_best"] = best["overrides"]
         metrics["search_seconds"] = sum(t["seconds"] for t in tried)
+    if best["restart_records"]:
+        recs = best["restart_records"]
+        metrics["restarts"] = {"select": weights_config(cfg).restart_select, "chosen": best["restart"],
+                               "chosen_init_seed": best["init_seed"], "runs": recs,
+                               "seconds": sum(r["seconds"] for r in recs)}
     spn, result, comp, wcfg = best["spn"], best["result"], best["comp"], best["weights"]
     for key in ("structure_seconds", "compile_seconds", "weight_seconds"):
         metrics[key] = best[key]  # of the kept candidate

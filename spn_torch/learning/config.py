@@ -36,6 +36,8 @@ HARD_METHODS = ("hg", "hd")
 DISCRIMINATIVE_METHODS = ("d", "hd")
 EM_OBJECTIVES = ("joint", "conditional", "conditional_soft")
 CLASS_SCORES = ("sum", "max")
+RESTART_SELECT = ("val_acc", "val_cll")
+RESTART_STRIDE = 1000  # restart k seeds its structure and weights with seed + RESTART_STRIDE * k
 
 
 def parse_method(name: str) -> str:
@@ -112,6 +114,14 @@ class WeightLearningConfig:
             shorter epochs, evaluated (and early-stopped) more often, and every row is used.
         val_rows: per-epoch validation metrics (model selection, early stopping) on a fixed
             random subset of this many validation rows drawn with ``seed`` (0: all rows).
+        restarts: independent learning runs on the same rows by a caller that can rebuild the
+            network (the lane pipeline: structure and weights again, from init seeds
+            ``seed + RESTART_STRIDE * k``); the one with the best ``restart_select`` score is
+            kept. 1: one run from ``seed``. :func:`train_weights` itself runs once.
+        first_restart: the index ``k`` of the first restart (0: the first one seeds as a single
+            run does); with ``restarts=1`` it trains restart ``k`` alone.
+        restart_select: the score that picks the restart: "val_acc" (validation accuracy of its
+            best epoch, ties broken by the validation CLL) or "val_cll" (the reverse).
     """
 
     method: str = "g"
@@ -139,6 +149,9 @@ class WeightLearningConfig:
     max_seconds: float = 0.0
     epoch_rows: int = 0
     val_rows: int = 0
+    restarts: int = 1
+    first_restart: int = 0
+    restart_select: str = "val_acc"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", parse_method(self.method))
@@ -175,6 +188,13 @@ class WeightLearningConfig:
                "a finite number of seconds >= 0 (0: no budget)")
         _check(is_int(self.epoch_rows) and self.epoch_rows >= 0, "epoch_rows", self.epoch_rows, "an integer >= 0 (0: all rows)")
         _check(is_int(self.val_rows) and self.val_rows >= 0, "val_rows", self.val_rows, "an integer >= 0 (0: all rows)")
+        _check(is_int(self.restarts) and self.restarts >= 1, "restarts", self.restarts, "an integer >= 1")
+        _check(is_int(self.first_restart) and self.first_restart >= 0, "first_restart", self.first_restart, "an integer >= 0")
+        _check(self.restart_select in RESTART_SELECT, "restart_select", self.restart_select, f"one of {RESTART_SELECT}")
+
+    def restart_seed(self, k: int) -> int:
+        """The init seed of restart ``k`` (``seed`` for restart 0)."""
+        return int(self.seed) + RESTART_STRIDE * int(k)
 
     @property
     def discriminative(self) -> bool:
