@@ -24,6 +24,8 @@ def test_restart_fields_are_checked_and_seeded():
         WeightLearningConfig(restart_select="laps")
     fit = {"val_acc": 0.7, "val_cll": -0.5}
     assert restart_score(fit, "val_acc") == (0.7, -0.5) and restart_score(fit, "val_cll") == (-0.5, 0.7)
+    sel = {"val_acc": 0.7, "val_cll": -0.5, "sel_acc": 0.6, "sel_cll": -0.8}
+    assert restart_score(sel, "sel_acc") == (0.6, -0.8) and restart_score(sel, "sel_cll") == (-0.8, 0.6)
 
 
 @pytest.fixture(scope="module")
@@ -62,3 +64,15 @@ def test_restarts_need_a_validation_split(tmp_path):
     cfg = compose_cfg(SMALL + ["weights.restarts=2", "data.validation_fraction=0"])
     with pytest.raises(ConfigError, match="weights.restarts > 1 needs a validation split"):
         run(cfg, tmp_path)
+
+
+def test_restarts_chosen_on_the_calibration_frames(tmp_path):
+    metrics = run(compose_cfg(SMALL + ["weights.restarts=2", "weights.restart_select=sel_acc"]), tmp_path)
+    rs = metrics["restarts"]
+    keys = [(r["sel_acc"], r["sel_cll"]) for r in rs["runs"]]
+    assert rs["select"] == "sel_acc" and keys[rs["chosen"]] == max(keys)
+    assert all(0.0 <= r["sel_acc"] <= 1.0 and r["sel_cll"] < 0 for r in rs["runs"])
+    cfg = compose_cfg(SMALL + ["weights.restarts=2", "weights.restart_select=sel_cll", "data.calibration_frames=0",
+                               "data.calibration_fit=validation"])
+    with pytest.raises(ConfigError, match="restart_select=sel_cll needs selection frames"):
+        run(cfg, tmp_path / "none")

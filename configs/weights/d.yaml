@@ -17,4 +17,4 @@ epoch_rows: ${oc.select:structure.weights.d.epoch_rows,0}   # training rows per 
 val_rows: ${oc.select:structure.weights.d.val_rows,0}   # validation rows (fixed random subset) the per-epoch selection uses (0: all)
 restarts: 1          # weight-learning runs from init seeds seed + 1000 k on the same frames; the best restart_select score is kept
 first_restart: 0     # k of the first restart (with restarts=1: train restart k alone)
-restart_select: val_acc   # val_acc (ties: val_cll) | val_cll
+restart_select: val_acc   # val_acc (ties: val_cll) | val_cll | sel_acc | sel_cll (on the calibration frames)

@@ -17,4 +17,4 @@ em_warmup: ${oc.select:structure.weights.em.em_warmup,0}   # epochs of joint har
 em_class_scores: ${oc.select:structure.weights.em.em_class_scores,sum}   # sum: classify by log P(x, y); max: by the max-product class scores (as hd)
 restarts: 1          # weight-learning runs from init seeds seed + 1000 k on the same frames; the best restart_select score is kept
 first_restart: 0     # k of the first restart (with restarts=1: train restart k alone)
-restart_select: val_acc   # val_acc (ties: val_cll) | val_cll
+restart_select: val_acc   # val_acc (ties: val_cll) | val_cll | sel_acc | sel_cll (on the calibration frames)

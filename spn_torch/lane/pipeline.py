@@ -186,10 +186,13 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     steps.next(f"preprocessing ({pre.method})")
     t0 = time.perf_counter()
     levels = {"train": preprocess_frames(pre, train_frames), "valid": preprocess_frames(pre, data.valid_frames)}
+    model = cfg["model"]["name"]
     labels = {"train": train_labels, "valid": data.valid_labels}
+    if model == "spn" and weights_config(cfg).restarts > 1 and weights_config(cfg).restart_select.startswith("sel_"):
+        # the restarts' selection set: the calibration frames (held-out worlds; never test)
+        levels["select"], labels["select"] = preprocess_frames(pre, data.calib_frames), data.calib_labels
     metrics["preprocess_seconds"] = time.perf_counter() - t0
     writer = _writer(run_dir, bool(cfg.get("tensorboard", True)))
-    model = cfg["model"]["name"]
     steps.next(f"learning the {model}")
     if model == "spn":
         policy, save_structure = train_spn(cfg, levels, labels, pre, writer, metrics)

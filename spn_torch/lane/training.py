@@ -153,10 +153,24 @@ def _fit(name: str, conf: Any, cfg: Mapping[str, Any], levels: dict, labels: dic
 
 
 def restart_score(fit: Mapping[str, Any], select: str) -> Tuple[float, float]:
-    """The sort key a restart is chosen by (larger is better): ``(val_acc, val_cll)`` for
-    ``select="val_acc"``, ``(val_cll, val_acc)`` for ``"val_cll"``."""
-    acc, cll = float(fit["val_acc"]), float(fit["val_cll"])
-    return (acc, cll) if select == "val_acc" else (cll, acc)
+    """The sort key a restart is chosen by (larger is better): ``(acc, cll)`` for ``select``
+    ``val_acc`` / ``sel_acc``, ``(cll, acc)`` for ``val_cll`` / ``sel_cll``, from the fit's
+    validation (``val_``) or selection-set (``sel_``) scores."""
+    where, what = select.split("_")
+    acc, cll = float(fit[f"{where}_acc"]), float(fit[f"{where}_cll"])
+    return (acc, cll) if what == "acc" else (cll, acc)
+
+
+def selection_scores(spn: torch.nn.Module, levels: torch.Tensor, labels: np.ndarray) -> dict[str, float]:
+    """``sel_acc`` and ``sel_cll`` (mean log P(y | x)) of a trained SPN on preprocessed frames
+    ``levels`` ``(n, 3600)`` with ``labels`` ``(n,)``."""
+    from spn_torch.learning import WeightLearningConfig
+    from spn_torch.learning.train import make_model
+
+    model = make_model(spn, CLASS_VAR, NUM_CLASSES, WeightLearningConfig(method="s"))
+    with torch.no_grad():
+        ev = model.evaluate(model.prepare(rows_of(levels, labels)))
+    return {"sel_acc": float(ev["acc"]), "sel_cll": float(ev["cll"])}
 
 
 def _fit_restarts(name: str, conf: Any, cfg: Mapping[str, Any], levels: dict, labels: dict, pre: Preprocess,
@@ -171,14 +185,22 @@ def _fit_restarts(name: str, conf: Any, cfg: Mapping[str, Any], levels: dict, la
         return fit, []
     if not len(labels["valid"]):
         raise ConfigError("weights.restarts > 1 needs a validation split (data.validation_fraction > 0)")
+    on_selection_set = wcfg.restart_select.startswith("sel_")
+    if on_selection_set and not len(labels.get("select", ())):
+        raise ConfigError(f"weights.restart_select={wcfg.restart_select} needs selection frames (data=synthetic: "
+                          "data.calibration_frames > 0)")
     start_state, best, records = torch.get_rng_state(), None, []
     for k in ks:
         torch.set_rng_state(start_state)
         fit = _fit(name, conf, cfg, levels, labels, pre, None, restart=k)
         fit["rng_state"] = torch.get_rng_state()
+        t0 = time.perf_counter()
+        if on_selection_set:
+            fit.update(selection_scores(fit["spn"], levels["select"], labels["select"]))
         records.append({"restart": k, "init_seed": fit["init_seed"], "val_acc": float(fit["val_acc"]),
                         "val_cll": float(fit["val_cll"]), "best_epoch": int(fit["history"].best_epoch),
-                        "seconds": fit["structure_seconds"] + fit["weight_seconds"]})
+                        **({key: fit[key] for key in ("sel_acc", "sel_cll")} if on_selection_set else {}),
+                        "seconds": fit["structure_seconds"] + fit["weight_seconds"] + time.perf_counter() - t0})
         if best is None or restart_score(fit, wcfg.restart_select) > restart_score(best, wcfg.restart_select):
             best = fit
     torch.set_rng_state(best.pop("rng_state"))
@@ -198,7 +220,8 @@ def train_spn(cfg: Mapping[str, Any], levels: dict[str, torch.Tensor], labels: d
 
     Args:
         levels / labels: ``train`` (possibly augmented) and ``valid`` preprocessed frames
-            ``(n, 3600)`` and labels ``(n,)``.
+            ``(n, 3600)`` and labels ``(n,)``; ``select``: the frames ``weights.restart_select``
+            ``sel_acc`` / ``sel_cll`` scores the restarts on (optional otherwise).
     Returns:
         the policy and a function writing the trained network to a path (``structure.json``:
         the node graph with the trained weights, or a tensorized network's file + weights).

@@ -36,7 +36,7 @@ HARD_METHODS = ("hg", "hd")
 DISCRIMINATIVE_METHODS = ("d", "hd")
 EM_OBJECTIVES = ("joint", "conditional", "conditional_soft")
 CLASS_SCORES = ("sum", "max")
-RESTART_SELECT = ("val_acc", "val_cll")
+RESTART_SELECT = ("val_acc", "val_cll", "sel_acc", "sel_cll")
 RESTART_STRIDE = 1000  # restart k seeds its structure and weights with seed + RESTART_STRIDE * k
 
 
@@ -121,7 +121,9 @@ class WeightLearningConfig:
         first_restart: the index ``k`` of the first restart (0: the first one seeds as a single
             run does); with ``restarts=1`` it trains restart ``k`` alone.
         restart_select: the score that picks the restart: "val_acc" (validation accuracy of its
-            best epoch, ties broken by the validation CLL) or "val_cll" (the reverse).
+            best epoch, ties broken by the validation CLL), "val_cll" (the reverse), or "sel_acc"
+            / "sel_cll" (the same on a separate selection set of rows the caller holds out,
+            e.g. the lane pipeline's calibration frames of held-out worlds).
     """
 
     method: str = "g"
