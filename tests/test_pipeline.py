@@ -90,6 +90,8 @@ def test_tiny_run_writes_metrics_and_policy(tiny_run) -> None:
         assert key in saved, key
     assert np.array(saved["confusion_matrix"]).sum() == 60
     assert 0.0 <= saved["accuracy"] <= 1.0 and saved["ms_per_frame"] > 0
+    # the driver's call when the policy has an OOD threshold (posterior + log P(frame)), timed too
+    assert saved["ood"]["ood_threshold"] is not None and saved["ms_per_frame_with_evidence"] > 0
     # stratified frame split (the synthetic default): round(0.2 * n_c) frames of each class c held out
     assert saved["config"]["data"]["validation_split"] == "frames"
     per_class = np.add(saved["data"]["train_label_counts"], saved["data"]["valid_label_counts"])

@@ -46,22 +46,26 @@ def preprocess_frames(pre: Preprocess, frames: np.ndarray, batch: int = 2048) ->
     return torch.cat(out) if out else torch.zeros(0, CLASS_VAR, dtype=torch.long)
 
 
-def measure_latency(policy: torch.nn.Module, frame: np.ndarray, repeats: int, progress: bool = False) -> float:
+def measure_latency(policy: torch.nn.Module, frame: np.ndarray, repeats: int, progress: bool = False,
+                    with_evidence: bool = False) -> float:
     """Median milliseconds per single-frame call of the scripted ``policy`` on one thread, run as
     the robot's runtime runs it (:func:`deploy.runtime.frozen_copy`; ``progress``: a bar over the
-    calls when they take more than a second)."""
+    calls when they take more than a second). ``with_evidence``: time ``probs_and_evidence`` (the
+    posterior and log P(frame) in one pass, what the driver calls when the policy has an OOD
+    threshold) instead of ``forward``."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         scripted = frozen_copy(torch.jit.script(policy.eval()))
+        call = scripted.probs_and_evidence if with_evidence else scripted
         x = torch.from_numpy(np.ascontiguousarray(frame[None]))
         times = []
         with torch.inference_mode():
             for _ in range(10):
-                scripted(x)
+                call(x)
             for _ in bar(range(max(1, repeats)), "timing single-frame calls", "call", enabled=progress):
                 t0 = time.perf_counter()
-                scripted(x)
+                call(x)
                 times.append(time.perf_counter() - t0)
         return 1e3 * float(np.median(times))
     finally:
@@ -246,8 +250,12 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     metrics["policy_arrays"] = str(npz_path) if npz_path else None
     # the latency of the file the robot loads
     steps.next(f"timing {int(cfg.get('latency_repeats', 200))} single-frame calls")
-    metrics["ms_per_frame"] = measure_latency(torch.jit.load(str(pt_path)), data.test_frames[0],
-                                              int(cfg.get("latency_repeats", 200)), progress)
+    loaded = torch.jit.load(str(pt_path))
+    metrics["ms_per_frame"] = measure_latency(loaded, data.test_frames[0], int(cfg.get("latency_repeats", 200)), progress)
+    # the driver's call on a policy with an OOD threshold: the posterior and log P(frame) in one pass (deploy/driver.py)
+    metrics["ms_per_frame_with_evidence"] = (
+        measure_latency(loaded, data.test_frames[0], int(cfg.get("latency_repeats", 200)), progress, with_evidence=True)
+        if hasattr(loaded, "probs_and_evidence") and ood.get("ood_threshold") is not None else None)
     if closed_loop_on:
         steps.next(f"closed-loop score at the {cfg.get('device', {}).get('name', 'target')} device's latency")
     metrics["closed_loop"] = closed_loop_metrics(pt_path, cfg, metrics["ms_per_frame"], writer)  # never raises
