@@ -101,7 +101,7 @@ class SPNPolicy(nn.Module):
         self.t_ref: float = 0.0
         self.t_lo: float = -1e30
         self.t_hi: float = 1e30
-        self.t_neg_slope: float = 0.0  # -slope and -(log_t0 - slope * ref): -log T = t_neg_c + t_neg_slope * log P(pixels)
+        self.t_neg_slope: float = 0.0  # -slope and -(log_t0 - slope * ref): -log T = t_neg_c + t_neg_slope * top score
         self.register_buffer("t_neg_c", torch.zeros(()))  # a float32 tensor: one fused add per frame, no cast
         self.metadata: str = json.dumps(metadata)
         self.appearance = appearance if appearance is not None else FrameAppearance()
@@ -144,32 +144,26 @@ class SPNPolicy(nn.Module):
             return torch.log_softmax(joint, dim=1)
         return torch.log_softmax(joint / self.temperature, dim=1)
 
-    def _mapped(self, scores: Tensor) -> Tensor:
-        """Class scores ``(batch, 3)`` divided by each frame's temperature T(max_y scores)."""
+    def _scaled(self, scores: Tensor) -> Tensor:
+        """Class scores ``(batch, 3)`` divided by the calibration temperature: each frame's own
+        T(max_y scores) with a temperature map, else the one ``temperature``."""
+        if self.t_slope == 0.0:
+            return scores if self.temperature == 1.0 else scores / self.temperature
         # five small ops on every frame the robot sees: 1 / T = exp(clamp(-log T)), -log T affine in the top score
         top = scores.amax(dim=1, keepdim=True)
         inv_t = torch.add(self.t_neg_c, top, alpha=self.t_neg_slope).clamp_(-self.t_hi, -self.t_lo).exp_()
         return scores * inv_t
 
-    def _calibrated(self, frames: Tensor) -> Tensor:
-        """Calibrated log P(y | frame) ``(batch, 3)``: the frame's own temperature, or the one."""
-        if self.t_slope == 0.0:
-            return self._tempered(self._joint(frames))  # the class scores alone: log P(frame) is not needed
-        return torch.log_softmax(self._mapped(self._joint(frames)), dim=1)
-
     def forward(self, frames: Tensor) -> Tensor:
         """uint8 ``(batch, 45, 80, 3)`` BGR -> float ``(batch, 3)`` probabilities."""
         _check_frames(frames)
-        if self.t_slope == 0.0:
-            joint = self._joint(frames)  # the class scores alone: log P(frame) is not needed here
-            return torch.softmax(joint if self.temperature == 1.0 else joint / self.temperature, dim=1)
-        return torch.softmax(self._mapped(self._joint(frames)), dim=1)
+        return torch.softmax(self._scaled(self._joint(frames)), dim=1)  # the class scores alone: no log P(frame)
 
     @torch.jit.export
     def log_posterior(self, frames: Tensor) -> Tensor:
         """log P(action | frame), ``(batch, 3)`` (calibrated)."""
         _check_frames(frames)
-        return self._calibrated(frames)
+        return torch.log_softmax(self._scaled(self._joint(frames)), dim=1)
 
     @torch.jit.export
     def forward_masked(self, frames: Tensor, missing_pixels: Tensor) -> Tensor:
@@ -209,9 +203,7 @@ class SPNPolicy(nn.Module):
         """``(probs (batch, 3), log P(frame) (batch,))`` from one pass, for the driver's OOD gate."""
         _check_frames(frames)
         scores, evidence = self._scores(frames)
-        probs = (self._tempered(scores).exp() if self.t_slope == 0.0
-                 else torch.softmax(self._mapped(scores), dim=1))
-        return probs, self._with_appearance(evidence, frames)
+        return torch.log_softmax(self._scaled(scores), dim=1).exp(), self._with_appearance(evidence, frames)
 
 
 class TensorizedPolicy(SPNPolicy):
