@@ -2,6 +2,7 @@
 
     python benchmarks/bench_policy_ops.py [--save /tmp/policy_now.pt] [--against old.pt ...]
         [--repeats 300] [--rounds 5] [--set channels=[4,4,4,8] components=4] [--cnn] [--cpu-time]
+        [--run RUN_DIR]
 
 Builds the default ``structure=convspn`` network (configs/structure/convspn.yaml; the weights do
 not matter for latency: the data initialisation from a few rendered frames) behind
@@ -10,6 +11,12 @@ and times, on one thread, single-frame calls of: the whole policy (``forward``),
 alone (``policy.preprocess``) and the network alone (``policy.spn.class_scores_from_levels``),
 the whole policy also frozen as the robot's loader runs it (``deploy.runtime.frozen_copy``),
 plus the number of aten operations per call (``torch.autograd.profiler``, top-level ops only).
+
+``--run RUN_DIR`` builds the current policy from a ``python train.py`` run instead: its trained
+network (``structure.json``), its calibration (the temperature and, when the run's
+``policy.pt`` has one, the evidence temperature map) and its appearance density, exported by this checkout's code, so a
+trained default is timed with this checkout's preprocessing and pass (``--against
+RUN_DIR/policy.pt``: the same network as the run's own code exported it).
 
 ``--against`` loads other ``policy.pt`` files (e.g. one saved with ``--save`` from an older
 checkout: a TorchScript file carries its own code) and times them interleaved with the current
@@ -55,6 +62,24 @@ def build_policy(overrides: list[str], path: Path) -> torch.jit.ScriptModule:
     levels = pre(torch.from_numpy(frames)).numpy()
     spn = build_convspn(convspn_config(overrides), 45, 80, 2, 3, seed=0, levels=levels, labels=labels)
     policy = TensorizedPolicy(pre, spn, policy_metadata(pre, "spn", {}, structure="convspn", weights="s"))
+    export_policy(policy, path, write_arrays=False)
+    return torch.jit.load(str(path))
+
+
+def build_from_run(run: Path, path: Path) -> torch.jit.ScriptModule:
+    """Export a run's trained network and calibration (see the module docstring) to ``path``; load it back."""
+    from spn_torch.lane.policy import TensorizedPolicy, export_policy, policy_metadata
+    from spn_torch.lane.preprocess import Preprocess
+    from spn_torch.tensorized.export import load_tensorized
+
+    trained = torch.jit.load(str(run / "policy.pt"))
+    pre = Preprocess(trained.preprocess.method, bool(trained.preprocess.legacy_gray))
+    spn = load_tensorized(run / "structure.json")
+    policy = TensorizedPolicy(pre, spn, policy_metadata(pre, "spn", {}, structure="convspn"), float(trained.temperature),
+                              appearance=trained.appearance)  # the run's scripted appearance density, as it is
+    if float(trained.t_slope) != 0.0:
+        policy.set_temperature_map(float(trained.t_log0), float(trained.t_slope), float(trained.t_ref),
+                                   float(trained.t_lo), float(trained.t_hi))
     export_policy(policy, path, write_arrays=False)
     return torch.jit.load(str(path))
 
@@ -116,6 +141,8 @@ def main() -> int:
     ap.add_argument("--against", nargs="*", type=Path, default=[], help="other policy.pt files to time alongside")
     ap.add_argument("--save", type=Path, default=None, help="keep the current policy.pt here")
     ap.add_argument("--set", nargs="*", default=[], help="structure overrides, e.g. channels=[4,4,4,8]")
+    ap.add_argument("--run", type=Path, default=None,
+                    help="build the current policy from this train.py run folder (structure.json + its policy.pt's calibration)")
     ap.add_argument("--cnn", action="store_true", help="also time an (untrained) binarized CNN policy")
     ap.add_argument("--repeats", type=int, default=300)
     ap.add_argument("--rounds", type=int, default=5)
@@ -129,7 +156,7 @@ def main() -> int:
     frame = torch.from_numpy(np.ascontiguousarray(make_dataset(1, seed=3)[0][:1]))
     with tempfile.TemporaryDirectory() as tmp:
         path = args.save or Path(tmp) / "policy.pt"
-        mods = {"current": build_policy(args.set, path)}
+        mods = {"current": build_from_run(args.run, path) if args.run else build_policy(args.set, path)}
         for p in args.against:
             mods[p.name if p.name != "policy.pt" else str(p)] = torch.jit.load(str(p))
         if args.cnn:

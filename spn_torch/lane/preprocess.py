@@ -122,9 +122,6 @@ def equalize_hist(gray: torch.Tensor) -> torch.Tensor:
     return mapped.reshape(gray.shape)
 
 
-GRAY_BLOCK: int = 16  # pixels per row of the grayscale matmul (divides the frame width 80)
-
-
 def reflect101_blur_matrix(n: int) -> torch.Tensor:
     """``(n, n)`` float32 matrix ``A`` with ``A @ v`` = the 1-D ``[1, 4, 6, 4, 1]`` filter of ``v``
     (unnormalized) under ``BORDER_REFLECT_101``; ``A_h @ gray @ A_w^T`` is the 5x5 blur times 256."""
@@ -169,12 +166,10 @@ class Preprocess(nn.Module):
         # times a power of two below 2**24, so the rounding shifts are folded into the matrices)
         weights = (1868.0, 9617.0, 4899.0, 2.0 ** -14) if legacy_gray else (3735.0, 19235.0, 9798.0, 2.0 ** -15)
         gray_weights = torch.tensor(weights[:3], dtype=torch.float32) * weights[3]
-        # grayscale of 16 pixels per matmul row: (B * 225, 16 * 3) BGR @ (48, 16), the three channel
-        # weights of pixel j in rows 3j .. 3j + 2 of column j (a small GEMM; (3600, 3) @ (3, 1) is a slow
-        # matrix-vector product, whole image rows (240, 80) waste 80x the multiplications)
-        block = torch.zeros(GRAY_BLOCK, 3, GRAY_BLOCK, dtype=torch.float32)
-        block[torch.arange(GRAY_BLOCK), :, torch.arange(GRAY_BLOCK)] = gray_weights
-        self.register_buffer("gray_block", block.view(3 * GRAY_BLOCK, GRAY_BLOCK), persistent=False)
+        # grayscale as one matrix-vector product over the pixels, (B * 3600, 3) BGR @ (3,) weights: on this
+        # CPU (MKL) a quarter cheaper than the block GEMM (B * 225, 48) @ (48, 16) it replaced (docs/benchmarks.md
+        # "Latency with the temperature map, 2026-12-22"), for one frame and for batches
+        self.register_buffer("gray_weights", gray_weights, persistent=False)
         self.register_buffer("round_half", torch.full((1,), 0.5), persistent=False)
         # addmm(round_quarter, a, b, beta=2.0) adds the 0.5 (exactly 2 * 0.25) inside the GEMM: TorchScript's
         # graph executor splits an addmm with beta = alpha = 1 into mm + add (two kernels and a pass)
@@ -199,10 +194,10 @@ class Preprocess(nn.Module):
 
     def _binarize(self, frames: torch.Tensor) -> torch.Tensor:
         """:func:`to_gray` -> :func:`gaussian_blur5` -> :func:`otsu_threshold` -> ``>``, bit-exact with
-        them (tests/test_preprocess.py) in a fraction of their tensor operations: grayscale (16
-        pixels per matmul row, :data:`GRAY_BLOCK`) and blur as float32 matmuls of integers (exact)
+        them (tests/test_preprocess.py) in a fraction of their tensor operations: grayscale (one
+        matrix-vector product over the pixels' BGR triples) and blur as float32 matmuls of integers (exact)
         with the scale of the rounding shift folded in and the ``+ 0.5`` of ``floor(v + 0.5)`` (the
-        rounding) added by ``addmm`` / ``baddbmm``, the last floor as the int32 cast (the values
+        rounding) added by ``addmv`` / ``addmm`` / ``baddbmm``, the last floor as the int32 cast (the values
         are positive), the histogram by one unweighted ``bincount`` (int64 counts, divided by the
         float64 pixel count into float64 frequencies in the same op), both cumulative sums
         of Otsu in one ``cumsum`` over ``(2, batch, 256)`` and the between-class variance in float64
@@ -216,8 +211,8 @@ class Preprocess(nn.Module):
         a product above 2.7e-4, either one near 0 a product below 1e-12), so the variance's own
         product ``q1 * q2`` serves it."""
         batch = frames.shape[0]
-        x = frames.to(torch.float32).view(batch * 225, 48)  # 225 = 3600 / GRAY_BLOCK
-        gray = torch.floor(torch.addmm(self.round_quarter, x, self.gray_block, beta=2.0)).view(batch * 45, 80)
+        x = frames.to(torch.float32).view(batch * 3600, 3)
+        gray = torch.floor(torch.addmv(self.round_quarter, x, self.gray_weights, beta=2.0)).view(batch * 45, 80)
         cols = torch.mm(gray, self.blur_cols_t)  # (B * 45, 80)
         # the casts floor: the values are >= 0.5, truncation rounds down; explicit sizes: also for an empty batch
         if batch == 1:  # int32 levels (a cheaper cast than int64), counted without weights
