@@ -107,7 +107,7 @@ class SPNPolicy(nn.Module):
         self.appearance = appearance if appearance is not None else FrameAppearance()
 
     def _rows(self, frames: Tensor) -> Tensor:
-        levels = self.preprocess(frames)
+        levels = self.preprocess.discretize(frames)  # every caller has run _check_frames
         return torch.cat([levels, torch.zeros(levels.shape[0], 1, dtype=levels.dtype)], 1)
 
     def _joint(self, frames: Tensor) -> Tensor:
@@ -212,13 +212,13 @@ class TensorizedPolicy(SPNPolicy):
     class column, no mask)."""
 
     def _joint(self, frames: Tensor) -> Tensor:
-        levels = self.preprocess(frames).view(frames.shape[0], 45, 80)
+        levels = self.preprocess.discretize(frames).view(frames.shape[0], 45, 80)  # checked by the caller
         return self.spn.class_scores_from_levels(levels, None)
 
     def _scores(self, frames: Tensor) -> Tuple[Tensor, Tensor]:
         """Class scores and log P(frame); a network classifying by max-product class scores
         (``spn.max_classes``, after hard gradient training) needs a second, sum-product pass."""
-        levels = self.preprocess(frames).view(frames.shape[0], 45, 80)
+        levels = self.preprocess.discretize(frames).view(frames.shape[0], 45, 80)
         joint = self.spn.joint_from_levels(levels, None, Semiring.SUM_PRODUCT)
         if self.spn.max_classes:
             return self.spn.joint_from_levels(levels, None, Semiring.MAX_PRODUCT), torch.logsumexp(joint, dim=1)

@@ -185,6 +185,11 @@ class Preprocess(nn.Module):
             raise ValueError("Preprocess expects a uint8 tensor of frames (batch, 45, 80, 3)")
         if frames.dim() != 4 or frames.shape[1] != 45 or frames.shape[2] != 80 or frames.shape[3] != 3:
             raise ValueError("Preprocess expects frames of shape (batch, 45, 80, 3) in BGR order")
+        return self.discretize(frames)
+
+    def discretize(self, frames: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` without its input checks, for a caller that has made them (the policies do,
+        on every call: a second check costs a few microseconds of a 0.2 ms frame)."""
         if self.kind == "binarize":
             return self._binarize(frames)
         gray = to_gray(frames, self.legacy_gray)
@@ -212,7 +217,7 @@ class Preprocess(nn.Module):
         product ``q1 * q2`` serves it."""
         batch = frames.shape[0]
         x = frames.to(torch.float32).view(batch * 3600, 3)
-        gray = torch.floor(torch.addmv(self.round_quarter, x, self.gray_weights, beta=2.0)).view(batch * 45, 80)
+        gray = torch.addmv(self.round_quarter, x, self.gray_weights, beta=2.0).floor_().view(batch * 45, 80)
         cols = torch.mm(gray, self.blur_cols_t)  # (B * 45, 80)
         # the casts floor: the values are >= 0.5, truncation rounds down; explicit sizes: also for an empty batch
         if batch == 1:  # int32 levels (a cheaper cast than int64), counted without weights
@@ -227,13 +232,14 @@ class Preprocess(nn.Module):
         # (2, B, 256): p and p * level, summed (hist (256,) broadcasts as B = 1); int64 counts / a float64
         # (1,) tensor is float64 (as hist.double() / 3600.0, the conversion of the counts is exact) in one op
         moments = torch.cumsum((hist / self.pixel_count) * self.otsu_moments, dim=2)
-        q1, m1 = torch.unbind(moments, 0)
+        q1 = moments[0]  # two selects: cheaper than unbind's list
+        m1 = moments[1]
         q2 = torch.rsub(q1, 1.0)
-        d = torch.addcdiv(m1 / q1, m1.narrow(1, 255, 1) - m1, q2, value=-1.0)  # m1 / q1 - (mT - m1) / q2, the same rounding
+        d = torch.addcdiv(m1 / q1, m1[:, 255:] - m1, q2, value=-1.0)  # m1 / q1 - (mT - m1) / q2, the same rounding
         qq = q1 * q2
         # FLT_EPSILON, as OpenCV (see the docstring); masked in place (``where`` with a scalar builds a tensor per call)
-        sigma = (qq * (d * d)).masked_fill_(qq < 1.1920928955078125e-07, 0.0)
-        threshold = torch.argmax(sigma, dim=1, keepdim=True).to(torch.int32)  # the levels are int32
+        sigma = d.mul_(d).mul_(qq).masked_fill_(qq < 1.1920928955078125e-07, 0.0)  # d * d * qq (products commute exactly), in place
+        threshold = torch.argmax(sigma, dim=1, keepdim=True)  # int64, compared with the int32 levels as they are (no cast)
         return (flat > threshold).to(torch.int64)
 
     def extra_repr(self) -> str:
