@@ -5,7 +5,8 @@
 
 Levels: this checkout's ``Preprocess("binarize")`` (and ``legacy_gray``) against the reference chain
 ``to_gray -> gaussian_blur5 -> otsu_threshold`` and against the ``preprocess`` of ``--against`` (a
-TorchScript file carries its own code), on rendered frames (seed 77), the real robot frames in
+TorchScript file carries its own code), and the numpy runtime's ``deploy/numpy_preprocess.py``
+against the same reference, on rendered frames (seed 77), the real robot frames in
 ``../shared/data/robot_frames`` and random / constant frames, one frame per call and batched; bit for
 bit. Probabilities: with ``--run``, this checkout's export of the run's trained network
 (``bench_policy_ops.build_from_run``), frozen as ``deploy.runtime`` runs it, against ``--against``
@@ -49,6 +50,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=1000, help="rendered frames")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    from deploy.numpy_preprocess import preprocess as numpy_preprocess
     from deploy.runtime import frozen_copy
     from spn_torch.lane.preprocess import Preprocess, gaussian_blur5, otsu_threshold, to_gray
 
@@ -71,6 +73,11 @@ def main() -> int:
                 m = int((single != o1).any(1).sum()) + int((batched != ob).any(1).sum())
                 line += f"; from {args.against.name}'s preprocess: {m}"
                 n += m
+            np_single = np.concatenate([numpy_preprocess(frames[i : i + 1], "binarize", legacy) for i in range(len(frames))])
+            np_batched = np.concatenate([numpy_preprocess(frames[i : i + 256], "binarize", legacy) for i in range(0, len(frames), 256)])
+            k = int((np_single != ref.numpy()).any(1).sum()) + int((np_batched != ref.numpy()).any(1).sum())
+            line += f"; numpy runtime (deploy/numpy_preprocess.py): {k}"
+            n += k
             print(line)
             bad += n
         if args.run is not None:

@@ -114,18 +114,16 @@ def _reflect101_blur(n: int) -> np.ndarray:
     return a
 
 
-_GRAY_BLOCK = 16  # pixels per row of the grayscale matmul (divides the width 80)
 _MATRICES: dict = {}
 
 
 def _binarize_matrices(legacy_gray: bool) -> tuple:
-    """``(gray (48, 16), blur rows (45, 45) / 256, blur columns transposed (80, 80))`` float32, cached."""
+    """``(gray (3,) BGR weights, blur rows (45, 45) / 256, blur columns transposed (80, 80))`` float32, cached."""
     if legacy_gray not in _MATRICES:
         weights = (1868.0, 9617.0, 4899.0, 2.0 ** -14) if legacy_gray else (3735.0, 19235.0, 9798.0, 2.0 ** -15)
-        block = np.zeros((_GRAY_BLOCK, 3, _GRAY_BLOCK), np.float32)
-        block[np.arange(_GRAY_BLOCK), :, np.arange(_GRAY_BLOCK)] = np.float32(weights[:3]) * np.float32(weights[3])
+        gray = np.float32(weights[:3]) * np.float32(weights[3])
         rows = _reflect101_blur(INPUT_SHAPE[0]) * np.float32(1.0 / 256.0)
-        _MATRICES[legacy_gray] = (block.reshape(3 * _GRAY_BLOCK, _GRAY_BLOCK), rows,
+        _MATRICES[legacy_gray] = (gray, rows,
                                   np.ascontiguousarray(_reflect101_blur(INPUT_SHAPE[1]).T))
     return _MATRICES[legacy_gray]
 
@@ -136,7 +134,8 @@ def _blurred_gray(frames: np.ndarray, legacy_gray: bool) -> np.ndarray:
     below 2**24 (the rounding shifts are folded into the matrices, ``floor(v + 0.5)`` rounds)."""
     gray_w, blur_rows, blur_cols_t = _binarize_matrices(legacy_gray)
     b = frames.shape[0]
-    gray = np.floor(frames.reshape(b * 225, 3 * _GRAY_BLOCK).astype(np.float32) @ gray_w + np.float32(0.5))
+    # one matrix-vector product over the pixels' BGR triples (faster than a block matmul (b * 225, 48) @ (48, 16))
+    gray = np.floor(frames.reshape(b * 3600, 3).astype(np.float32) @ gray_w + np.float32(0.5))
     cols = gray.reshape(b, 45, 80) @ blur_cols_t
     return (np.matmul(blur_rows, cols) + np.float32(0.5)).astype(np.int64)  # values >= 0.5: the cast floors
 
