@@ -235,7 +235,7 @@ class Preprocess(nn.Module):
         q1 = moments[0]  # two selects: cheaper than unbind's list
         m1 = moments[1]
         q2 = torch.rsub(q1, 1.0)
-        d = torch.addcdiv(m1 / q1, m1[:, 255:] - m1, q2, value=-1.0)  # m1 / q1 - (mT - m1) / q2, the same rounding
+        d = torch.addcdiv(m1 / q1, m1.narrow(1, 255, 1) - m1, q2, value=-1.0)  # m1 / q1 - (mT - m1) / q2, the same rounding
         qq = q1 * q2
         # FLT_EPSILON, as OpenCV (see the docstring); masked in place (``where`` with a scalar builds a tensor per call)
         sigma = d.mul_(d).mul_(qq).masked_fill_(qq < 1.1920928955078125e-07, 0.0)  # d * d * qq (products commute exactly), in place
