@@ -115,3 +115,24 @@ def test_max_product_class_scores_in_both_runtimes(tmp_path: Path) -> None:
     np.testing.assert_allclose(p_np, probs.numpy(), atol=1e-9)
     np.testing.assert_allclose(ev_np, ev.numpy(), rtol=1e-10)
     assert load_tensorized(save_tensorized(policy.spn, tmp_path / "s.json"), torch.float64).max_classes
+
+
+def test_exported_policy_checks_its_input_once_with_a_clear_error(tmp_path: Path) -> None:
+    """The policies preprocess through Preprocess.discretize (no second check): every entry point of the
+    exported and frozen policy must still reject bad frames with the policy's own message."""
+    from deploy.runtime import frozen_copy
+
+    pt, _ = export_policy(lane_policy("binarize_aligned"), tmp_path / "policy.pt")
+    mod = torch.jit.load(str(pt))
+    good = torch.from_numpy(frames(2))
+    assert torch.equal(mod.preprocess.discretize(good), mod.preprocess(good))
+    for module in (mod, frozen_copy(mod)):
+        for call in (module.forward, module.probs_and_evidence):
+            call(good)
+            with pytest.raises((ValueError, torch.jit.Error), match="policy input must be a uint8"):
+                call(good.to(torch.float32))
+            with pytest.raises((ValueError, torch.jit.Error), match=r"policy input must have shape \(batch, 45, 80, 3\)"):
+                call(good[:, :, :40].contiguous())
+    for name in ("log_posterior", "log_evidence", "log_evidence_parts"):
+        with pytest.raises((ValueError, torch.jit.Error), match="policy input must"):
+            getattr(mod, name)(good[0])
