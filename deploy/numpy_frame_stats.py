@@ -1,8 +1,9 @@
 """numpy evaluator of a policy's appearance model: ``log p(features(frame))`` (no torch).
 
 The twin of ``spn_torch/lane/frame_stats.py`` (same features, same order, float64): a Gaussian
-over the log colours and the edge energy of a coarse grid and four global statistics of the raw
-frame (``frame_features/2``; files of version 1, without the edge grid, are scored as written), stored in
+over the log colours and the texture (Laplacian) energy of a coarse grid and four global statistics of
+the raw frame (``frame_features/3``; files of version 2, with the first-difference edge grid in its
+place, and of version 1, with neither, are scored as written), stored in
 ``policy.npz`` as ``appearance_version``, ``appearance_grid`` (rows, cols),
 ``appearance_mean`` ``(d,)``, ``appearance_whiten`` (``(d,)`` per-feature inverse standard
 deviations, or ``(d, d)`` the inverse lower Cholesky factor of the covariance) and
@@ -17,16 +18,19 @@ import numpy as np
 
 from deploy.spec import PolicyFormatError
 
-FEATURES_VERSION = "frame_features/2"
-#: the versions this file evaluates: version -> whether the features include the edge grid
-VERSIONS = {"frame_features/1": False, "frame_features/2": True}
+FEATURES_VERSION = "frame_features/3"
+#: the versions this file evaluates: name -> version number (1 no cell grid beside the colours,
+#: 2 the edge grid, 3 the texture grid)
+VERSIONS = {"frame_features/1": 1, "frame_features/2": 2, "frame_features/3": 3}
 _EDGE_FLOOR = 1.0 / 255.0
+_TEXTURE_FLOOR = 0.1 / 255.0
 _LEVELS = 766
 
 
-def frame_features(frames: np.ndarray, rows: int, cols: int, edges: bool = True) -> np.ndarray:
+def frame_features(frames: np.ndarray, rows: int, cols: int, version: int = 3) -> np.ndarray:
     """float64 ``(batch, rows * cols * 4 + 4)`` features of uint8 BGR frames ``(batch, H, W, 3)``:
-    colour grid, edge grid, global statistics (``edges=False``: version 1, ``rows * cols * 3 + 4``)."""
+    colour grid, texture grid (``version`` 3) or edge grid (2), global statistics (version 1: no
+    cell grid beside the colours, ``rows * cols * 3 + 4``)."""
     batch, height, width = frames.shape[:3]
     x = frames.astype(np.float64)
     h, w = height // rows, width // cols
@@ -56,8 +60,14 @@ def frame_features(frames: np.ndarray, rows: int, cols: int, edges: bool = True)
     half = height // 2
     top_minus_bottom = g[:, :half].reshape(batch, -1).mean(1) - g[:, half:].reshape(batch, -1).mean(1)
     glob = np.stack([std, threshold, separation, top_minus_bottom], 1)
-    if not edges:
+    if version == 1:
         return np.concatenate([colour, glob], 1)
+    if version == 3:
+        rows_p = np.concatenate([g[:, :1], g, g[:, -1:]], 1)
+        cols_p = np.concatenate([g[:, :, :1], g, g[:, :, -1:]], 2)
+        lap = np.abs(4.0 * g - rows_p[:, :-2] - rows_p[:, 2:] - cols_p[:, :, :-2] - cols_p[:, :, 2:])
+        cell_lap = lap.reshape(batch, rows, h, width).sum(2).reshape(batch, rows, cols, w).sum(3) / float(h * w)
+        return np.concatenate([colour, np.log(cell_lap + _TEXTURE_FLOOR).reshape(batch, -1), glob], 1)
     dx = np.abs(g[:, :, 1:] - g[:, :, :-1])
     dy = np.abs(g[:, 1:] - g[:, :-1])
     energy = np.concatenate([dx, dx[:, :, -1:]], 2) + np.concatenate([dy, dy[:, -1:]], 1)
@@ -72,7 +82,7 @@ class NumpyAppearance:
         version = str(arrays["appearance_version"])
         if version not in VERSIONS:
             raise PolicyFormatError(f"{source}: appearance_version is {version!r}, expected one of {sorted(VERSIONS)}")
-        self.edges = VERSIONS[version]
+        self.version = VERSIONS[version]
         for key in ("appearance_grid", "appearance_mean", "appearance_whiten", "appearance_log_norm"):
             if key not in arrays:
                 raise PolicyFormatError(f"{source}: missing array {key!r} (appearance model)")
@@ -83,7 +93,7 @@ class NumpyAppearance:
         self.mean = np.asarray(arrays["appearance_mean"], dtype=np.float64).ravel()
         self.whiten = np.asarray(arrays["appearance_whiten"], dtype=np.float64)
         self.log_norm = float(arrays["appearance_log_norm"])
-        d = self.rows * self.cols * (4 if self.edges else 3) + 4
+        d = self.rows * self.cols * (3 if self.version == 1 else 4) + 4
         if self.mean.shape != (d,) or self.whiten.shape not in ((d,), (d, d)):
             raise PolicyFormatError(f"{source}: appearance_mean {self.mean.shape} / appearance_whiten {self.whiten.shape} "
                                     f"do not fit the grid's {d} features")
@@ -93,7 +103,7 @@ class NumpyAppearance:
                                     "appearance_whiten")
 
     def __call__(self, frames: np.ndarray) -> np.ndarray:
-        centred = frame_features(frames, self.rows, self.cols, self.edges) - self.mean[None]
+        centred = frame_features(frames, self.rows, self.cols, self.version) - self.mean[None]
         u = centred * self.whiten[None] if self.whiten.ndim == 1 else centred @ self.whiten.T
         if self.lowrank is not None:
             p = u @ self.lowrank.T

@@ -137,13 +137,25 @@ def test_features_torch_equal_numpy_and_known_values():
     assert tt[2] == pytest.approx(1.0)  # two tones are perfectly separated
     assert tt[3] == pytest.approx((20 * 3 - (200 * 3 * 15 + 20 * 3 * 8) / 23) / 765)
     assert t[-1, 0] == pytest.approx(np.log(21 / 255))  # top-left cell, channel B
-    edges = t[:, 15 * 16 * 3 : 15 * 16 * 4].reshape(-1, 15, 16)
+    step = 540 / 765  # grey step between the two tones, between pixel rows 29 (cell row 9) and 30 (cell row 10)
+    texture = t[:, 15 * 16 * 3 : 15 * 16 * 4].reshape(-1, 15, 16)
+    np.testing.assert_allclose(texture[-2], np.log(0.1 / 255), atol=1e-12)  # a flat frame: no texture anywhere
+    # the Laplacian is +-step on the two pixel rows beside the step (one of the 3 rows of cell rows 9 and 10)
+    np.testing.assert_allclose(texture[-1, 9:11], np.log(0.1 / 255 + step / 3), atol=1e-12)
+    np.testing.assert_allclose(np.delete(texture[-1], [9, 10], 0), np.log(0.1 / 255), atol=1e-12)
+    # version 2: the edge grid in place of the texture grid, everything else the same
+    t2 = frame_features(torch.from_numpy(frames), 15, 16, 2).numpy()
+    np.testing.assert_allclose(t2, np_features(frames, 15, 16, version=2), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.delete(t2, np.s_[720:960], 1), np.delete(t, np.s_[720:960], 1))
+    edges = t2[:, 15 * 16 * 3 : 15 * 16 * 4].reshape(-1, 15, 16)
     np.testing.assert_allclose(edges[-2], np.log(1 / 255), atol=1e-12)  # a flat frame: no edge anywhere
-    step = 540 / 765  # grey step between the two tones, crossed by dy in the last pixel row of cell row 9
+    # crossed by dy in the last pixel row of cell row 9
     np.testing.assert_allclose(edges[-1, 9], np.log(1 / 255 + step * 5 / 15), atol=1e-12)
     np.testing.assert_allclose(np.delete(edges[-1], 9, 0), np.log(1 / 255), atol=1e-12)
-    # version 1 (no edge grid): the same numbers without the edge block
-    np.testing.assert_allclose(np_features(frames, 15, 16, edges=False), np.delete(n, np.s_[720:960], 1), rtol=0, atol=0)
+    # version 1 (no cell grid beside the colours): the same numbers without that block
+    np.testing.assert_allclose(np_features(frames, 15, 16, version=1), np.delete(n, np.s_[720:960], 1), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="version"):
+        frame_features(torch.from_numpy(frames), 15, 16, 4)
 
 
 def test_grid_must_divide_the_frame():
@@ -154,9 +166,10 @@ def test_grid_must_divide_the_frame():
         fit_frame_appearance(np.zeros((3, 45, 80, 3), np.float32))
 
 
-def test_smooth_blob_is_unlikely_under_the_appearance_model():
-    """A smooth patch (no grain, no sharp edge) over a third of the frame: the edge grid flags it."""
-    app = fit_frame_appearance(lit_frames(300, 12), grid=(9, 10))
+@pytest.mark.parametrize("version", [2, 3])
+def test_smooth_blob_is_unlikely_under_the_appearance_model(version):
+    """A smooth patch (no grain, no sharp edge) over a third of the frame: the texture / edge grid flags it."""
+    app = fit_frame_appearance(lit_frames(300, 12), grid=(9, 10), version=version)
     familiar = lit_frames(50, 13)
     blob = familiar.copy()
     blob[:, 15:45, 20:60] = 150
@@ -217,16 +230,23 @@ def test_exported_files_agree_and_old_files_load(policies, tmp_path):
     assert np.array_equal(old_probs, np_probs)
     # a file of features version 1 (colour grid and global statistics, no edge grid) scores as written
     frames1 = lit_frames(100, 14)
-    g1 = fit_multivariate_gaussian(torch.from_numpy(np_features(frames1, 15, 16, edges=False)), 1.0)
+    g1 = fit_multivariate_gaussian(torch.from_numpy(np_features(frames1, 15, 16, version=1)), 1.0)
     v1 = NumpyAppearance({"appearance_version": np.array("frame_features/1"), "appearance_grid": np.array([15, 16]),
                           "appearance_mean": g1.mean.numpy(), "appearance_whiten": g1.whiten.numpy(),
                           "appearance_log_norm": np.array(g1.log_norm)}, "v1.npz")
-    np.testing.assert_allclose(v1(x), g1(torch.from_numpy(np_features(x, 15, 16, edges=False))).numpy(), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(v1(x), g1(torch.from_numpy(np_features(x, 15, 16, version=1))).numpy(), rtol=0, atol=1e-9)
     # a file of the diagonal model (version 2, no appearance_lowrank) scores as written
     diag = fit_frame_appearance(frames1, rank=0)
     assert diag.describe()["covariance"] == "diagonal" and "appearance_lowrank" not in diag.arrays()
     np.testing.assert_allclose(NumpyAppearance(diag.arrays(), "diag.npz")(x), diag(torch.from_numpy(x)).numpy(), rtol=0, atol=1e-9)
-    assert with_app.appearance.describe()["rank"] == 40
+    # a file of version 2 (the edge grid, low rank 40 shrunk 0.4: the default before version 3) scores as written
+    v2 = fit_frame_appearance(frames1, rank=40, low_rank_shrinkage=0.4, version=2)
+    assert v2.describe()["features"] == "frame_features/2" and str(v2.arrays()["appearance_version"]) == "frame_features/2"
+    v2_torch = v2(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(NumpyAppearance(v2.arrays(), "v2.npz")(x), v2_torch, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(torch.jit.script(v2)(torch.from_numpy(x)).numpy(), v2_torch, rtol=0, atol=1e-9)
+    assert with_app.appearance.describe()["rank"] == 20
+    assert with_app.appearance.describe()["features"] == "frame_features/3"
     with np.load(npz) as data:
         wrong = {k: data[k] for k in data.files if k.startswith("appearance_")}
     wrong["appearance_lowrank"] = wrong["appearance_lowrank"][:, :10]

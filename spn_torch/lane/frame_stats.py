@@ -23,6 +23,10 @@ Features, in this order:
   level ``g`` below, ``dx`` / ``dy`` the differences to the right / lower neighbour (the last
   column / row repeats the one before; ``rows * cols`` numbers). Tape has sharp edges and the
   sensor adds grain; a smooth blob over the lens (a hand, a sheet) has neither;
+  (version 2; version 3, the default since 2026-12-22, puts the texture grid in its place: per
+  cell ``log(0.1/255 + mean|4 g - g_up - g_down - g_left - g_right|)``, the Laplacian of ``g``
+  with the border pixels repeated: second differences ignore smooth shading and measure the
+  fine structure, sensor grain and sharp tape edges, which a smooth blob over the lens lacks);
 * :data:`GLOBAL_NAMES` with ``g = (B + G + R) / 765`` the grey level in [0, 1]: ``grey_std``
   (standard deviation of ``g``), ``otsu_threshold`` (Otsu's threshold of ``B + G + R``, / 765,
   first maximum), ``otsu_separation`` (Otsu's between-class variance over the total variance,
@@ -41,20 +45,26 @@ from torch import Tensor, nn
 from spn_torch.layers.gaussian import MultivariateGaussian, fit_low_rank_gaussian, fit_multivariate_gaussian
 
 GLOBAL_NAMES: List[str] = ["grey_std", "otsu_threshold", "otsu_separation", "top_minus_bottom"]
-#: version 2 added the edge-energy grid (version 1: colour grid and global statistics only)
-FEATURES_VERSION = "frame_features/2"
+#: version 2 added the edge-energy grid (version 1: colour grid and global statistics only);
+#: version 3 (the default) has the Laplacian texture grid in its place
+FEATURES_VERSION = "frame_features/3"
+VERSION_NAMES: Dict[int, str] = {2: "frame_features/2", 3: "frame_features/3"}
+DEFAULT_VERSION = 3
 EDGE_FLOOR = 1.0 / 255.0
+#: the texture grid's floor, a tenth of a grey level (chosen on tuning seeds, docs/probabilistic.md)
+TEXTURE_FLOOR = 0.1 / 255.0
 #: the default grid (cells of 3 x 5 pixels) and covariance shrinkage (1: diagonal), chosen on
 #: shifts other than those of the issue's targets (docs/probabilistic.md)
 DEFAULT_GRID: Tuple[int, int] = (15, 16)
 DEFAULT_SHRINKAGE = 1.0
-#: the default low-rank part (2026-12-22): 40 factors of the standardized features, each
-#: eigenvalue capped at 3, shrunk 0.4 towards the diagonal model; chosen on hand / dark frames of
-#: tuning seeds 3000-3002 and false alarms on unseen worlds, training seeds 0-2
-#: (docs/probabilistic.md). ``rank=0`` gives the diagonal model of version 2.
-DEFAULT_RANK = 40
+#: the default low-rank part (2026-12-22, with features version 3): 20 factors of the
+#: standardized features, each eigenvalue capped at 3, no shrinkage towards the diagonal model
+#: (version 2 had 40 factors shrunk 0.4); chosen on hand / dark frames of tuning seeds 3000-3002
+#: and false alarms on unseen worlds at the threshold of the calibration frames, training seeds
+#: 0-2 (docs/probabilistic.md). ``rank=0`` gives the diagonal model.
+DEFAULT_RANK = 20
 DEFAULT_MAX_RATIO = 3.0
-DEFAULT_LOW_RANK_SHRINKAGE = 0.4
+DEFAULT_LOW_RANK_SHRINKAGE = 0.0
 
 
 def num_features(grid: Tuple[int, int]) -> int:
@@ -69,9 +79,10 @@ def check_grid(grid: Tuple[int, int], height: int = 45, width: int = 80) -> None
         raise ValueError(f"appearance grid {tuple(grid)} must divide the frame {height} x {width} into equal cells")
 
 
-def frame_features(frames: Tensor, grid_rows: int, grid_cols: int) -> Tensor:
+def frame_features(frames: Tensor, grid_rows: int, grid_cols: int, version: int = 3) -> Tensor:
     """float64 ``(batch, rows * cols * 4 + 4)`` features of uint8 BGR frames ``(batch, H, W, 3)``:
-    colour grid ``(rows * cols * 3)``, edge grid ``(rows * cols)``, :data:`GLOBAL_NAMES` ``(4)``."""
+    colour grid ``(rows * cols * 3)``, texture grid (``version`` 3) or edge grid (2)
+    ``(rows * cols)``, :data:`GLOBAL_NAMES` ``(4)``."""
     batch, height, width = frames.shape[0], frames.shape[1], frames.shape[2]
     levels = 766  # B + G + R takes the integer values 0..765
     x = frames.to(torch.float64)
@@ -100,6 +111,15 @@ def frame_features(frames: Tensor, grid_rows: int, grid_cols: int) -> Tensor:
     half = height // 2
     top_minus_bottom = g[:, :half].reshape(batch, -1).mean(1) - g[:, half:].reshape(batch, -1).mean(1)
     glob = torch.stack([std, threshold, separation, top_minus_bottom], 1)
+    if version == 3:
+        rows_p = torch.cat([g[:, :1], g, g[:, -1:]], 1)  # (batch, H + 2, W), border rows repeated
+        cols_p = torch.cat([g[:, :, :1], g, g[:, :, -1:]], 2)  # (batch, H, W + 2)
+        lap = (4.0 * g - rows_p[:, :-2] - rows_p[:, 2:] - cols_p[:, :, :-2] - cols_p[:, :, 2:]).abs()
+        cell_lap = lap.reshape(batch, grid_rows, h, width).sum(2).reshape(batch, grid_rows, grid_cols, w).sum(3) / float(h * w)
+        texture = torch.log(cell_lap + 0.1 / 255.0).reshape(batch, -1)  # TEXTURE_FLOOR (TorchScript takes no float globals)
+        return torch.cat([colour, texture, glob], 1)
+    if version != 2:
+        raise ValueError(f"frame_features: version must be 2 or 3, got {version}")
     dx = (g[:, :, 1:] - g[:, :, :-1]).abs()
     dy = (g[:, 1:] - g[:, :-1]).abs()
     energy = torch.cat([dx, dx[:, :, -1:]], 2) + torch.cat([dy, dy[:, -1:]], 1)  # (batch, H, W)
@@ -117,11 +137,16 @@ class FrameAppearance(nn.Module):
     Args:
         density: a :class:`MultivariateGaussian` over ``num_features(grid)`` numbers, or None.
         grid: (rows, cols) of the colour grid.
+        version: the features' version, 3 (texture grid) or 2 (edge grid).
     """
 
-    def __init__(self, density: MultivariateGaussian | None = None, grid: Tuple[int, int] = DEFAULT_GRID) -> None:
+    def __init__(self, density: MultivariateGaussian | None = None, grid: Tuple[int, int] = DEFAULT_GRID,
+                 version: int = DEFAULT_VERSION) -> None:
         super().__init__()
         check_grid(grid)
+        if version not in VERSION_NAMES:
+            raise ValueError(f"appearance features version must be one of {sorted(VERSION_NAMES)}, got {version}")
+        self.version: int = int(version)
         if density is not None and density.dim != num_features(grid):
             raise ValueError(f"appearance density has {density.dim} features, grid {tuple(grid)} gives {num_features(grid)}")
         self.enabled: bool = density is not None
@@ -133,21 +158,21 @@ class FrameAppearance(nn.Module):
         """uint8 ``(batch, 45, 80, 3)`` BGR -> float64 ``(batch,)`` log-density (0 when empty)."""
         if not self.enabled:
             return torch.zeros(frames.shape[0], dtype=torch.float64)
-        return self.density(frame_features(frames, self.grid_rows, self.grid_cols))
+        return self.density(frame_features(frames, self.grid_rows, self.grid_cols, self.version))
 
     def describe(self) -> Dict[str, Any]:
         """JSON-ready summary for the metadata and ``metrics.json``."""
         if not self.enabled:
             return {"enabled": False}
         cov = ("low rank + diagonal" if self.density.rank else "diagonal") if self.density.diagonal else "full"
-        return {"enabled": True, "features": FEATURES_VERSION, "grid": [self.grid_rows, self.grid_cols],
+        return {"enabled": True, "features": VERSION_NAMES[self.version], "grid": [self.grid_rows, self.grid_cols],
                 "num_features": int(self.density.dim), "covariance": cov, "rank": int(self.density.rank)}
 
     def arrays(self) -> Dict[str, np.ndarray]:
         """The arrays ``policy.npz`` carries for ``deploy/numpy_frame_stats.py`` (empty when disabled)."""
         if not self.enabled:
             return {}
-        return {"appearance_version": np.array(FEATURES_VERSION),
+        return {"appearance_version": np.array(VERSION_NAMES[self.version]),
                 "appearance_grid": np.array([self.grid_rows, self.grid_cols], dtype=np.int64),
                 "appearance_mean": self.density.mean.numpy().astype(np.float64),
                 "appearance_whiten": self.density.whiten.numpy().astype(np.float64),
@@ -158,18 +183,22 @@ class FrameAppearance(nn.Module):
 def fit_frame_appearance(frames: np.ndarray, grid: Tuple[int, int] = DEFAULT_GRID,
                          shrinkage: float = DEFAULT_SHRINKAGE, batch: int = 512, rank: int = DEFAULT_RANK,
                          max_ratio: float = DEFAULT_MAX_RATIO,
-                         low_rank_shrinkage: float = DEFAULT_LOW_RANK_SHRINKAGE) -> FrameAppearance:
+                         low_rank_shrinkage: float = DEFAULT_LOW_RANK_SHRINKAGE,
+                         version: int = DEFAULT_VERSION) -> FrameAppearance:
     """:class:`FrameAppearance` of uint8 frames ``(n, 45, 80, 3)`` (training frames), closed form.
 
     ``rank > 0``: low rank plus diagonal (:func:`~spn_torch.layers.gaussian.fit_low_rank_gaussian`
     with ``max_ratio`` and ``low_rank_shrinkage``; ``shrinkage`` unused); ``rank = 0``: the
-    maximum-likelihood Gaussian shrunk by ``shrinkage`` towards its diagonal (1: diagonal)."""
+    maximum-likelihood Gaussian shrunk by ``shrinkage`` towards its diagonal (1: diagonal).
+    ``version``: the features (3 texture grid, 2 edge grid)."""
     check_grid(grid)
+    if version not in VERSION_NAMES:
+        raise ValueError(f"appearance features version must be one of {sorted(VERSION_NAMES)}, got {version}")
     frames = np.asarray(frames)
     if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[1:] != (45, 80, 3) or len(frames) < 2:
         raise ValueError(f"fit_frame_appearance needs uint8 frames (n >= 2, 45, 80, 3), got {frames.dtype} {frames.shape}")
-    feats = torch.cat([frame_features(torch.from_numpy(np.ascontiguousarray(frames[i : i + batch])), int(grid[0]), int(grid[1]))
+    feats = torch.cat([frame_features(torch.from_numpy(np.ascontiguousarray(frames[i : i + batch])), int(grid[0]), int(grid[1]), int(version))
                        for i in range(0, len(frames), batch)])
     if rank > 0:
-        return FrameAppearance(fit_low_rank_gaussian(feats, rank, max_ratio, low_rank_shrinkage), grid)
-    return FrameAppearance(fit_multivariate_gaussian(feats, shrinkage), grid)
+        return FrameAppearance(fit_low_rank_gaussian(feats, rank, max_ratio, low_rank_shrinkage), grid, version)
+    return FrameAppearance(fit_multivariate_gaussian(feats, shrinkage), grid, version)
