@@ -180,6 +180,8 @@ def test_policy_carries_ood_threshold_and_one_pass_evidence(tiny_run) -> None:
     policy = torch.jit.load(str(run_dir / "policy.pt"))
     meta = json.loads(policy.metadata)
     assert meta["ood_score"] == "log_evidence" and meta["ood_threshold"] == metrics["ood"]["ood_threshold"]
+    # the threshold is a quantile of the calibration frames (held-out worlds) when the run has them
+    assert metrics["ood"]["calibrated_on"] == "calibration" and meta["ood_calibration_frames"] == 20
     frames, _ = make_dataset(6, seed=7, n_tracks=1)
     x = torch.from_numpy(frames)
     with torch.no_grad():

@@ -237,13 +237,16 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
     metrics["train_accuracy"] = classification_metrics(predict(policy, data.train_frames, progress=progress), data.train_labels)["accuracy"]
     metrics["validation_accuracy"] = (classification_metrics(predict(policy, data.valid_frames), data.valid_labels)["accuracy"]
                                       if has_val else None)
-    # the out-of-distribution threshold travels with the policy (docs/probabilistic.md)
-    calib = data.valid_frames if has_val else data.train_frames
-    steps.next("calibrating the out-of-distribution threshold")
+    # the out-of-distribution threshold travels with the policy (docs/probabilistic.md): a quantile of
+    # log P(frame) on the calibration frames (held-out worlds) where the run has them, which the
+    # robot's unseen floors resemble more than the training worlds' validation frames do
+    ood_sets = (("calibration", data.calib_frames), ("validation", data.valid_frames), ("training", data.train_frames))
+    ood_on, calib = next((name, frames) for name, frames in ood_sets if len(frames) or name == "training")
+    steps.next(f"calibrating the out-of-distribution threshold on the {ood_on} frames")
     ood = calibrate_ood(policy, calib, float(cfg.get("ood_quantile", 0.01)))
     update_metadata(policy, temperature=float(temperature), temperature_map=tmap.to_dict() if tmap is not None else None,
                     **ood)
-    metrics["ood"] = ood
+    metrics["ood"] = {**ood, "calibrated_on": ood_on}
     steps.next("exporting policy.pt")
     pt_path, npz_path = export_policy(policy, run_dir / "policy.pt")
     metrics["policy"] = str(pt_path)
