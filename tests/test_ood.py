@@ -104,6 +104,13 @@ def test_shifted_frames_and_hand():
     base = np.zeros((2, 45, 80, 3), np.uint8)
     covered = (ood.add_hand(base, np.random.default_rng(0)).max(-1) > 0).mean()
     assert 0.1 < covered < 0.9
+    # with grain: the same blob (the noise drawn after it), noisy inside it, untouched outside
+    grey = np.full((2, 45, 80, 3), 100, np.uint8)
+    plain, grainy = ood.add_hand(grey, np.random.default_rng(1)), ood.add_hand(grey, np.random.default_rng(1), grain=True)
+    inside = plain != 100
+    assert np.abs(grainy.astype(int) - plain)[inside].mean() > 0.3 and (grainy[~inside] == 100).mean() > 0.95
+    blob_core = np.abs(np.diff(plain[..., 1].astype(int), axis=2))[:, 20:40, 30:50]
+    assert np.abs(np.diff(grainy[..., 1].astype(int), axis=2))[:, 20:40, 30:50].mean() > blob_core.mean()
     with pytest.raises(ValueError, match="unknown shift"):
         ood.shifted_frames("fog", 1)
 

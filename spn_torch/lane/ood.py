@@ -111,8 +111,12 @@ def calibrate_ood(policy: Any, frames: np.ndarray, quantile: float = 0.01) -> Di
 
 
 # ------------------------------------------------------------------ shifted frames
-def add_hand(frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Paste a skin-coloured, softly shaded blob (a hand near the lens) over 25-60 % of each frame."""
+def add_hand(frames: np.ndarray, rng: np.random.Generator, grain: bool = False) -> np.ndarray:
+    """Paste a skin-coloured, softly shaded blob (a hand near the lens) over 25-60 % of each frame.
+
+    The blob is noise-free; ``grain=True`` adds sensor noise to it (standard deviation drawn per
+    frame from 0.5-6, the training worlds' ``noise_sigma`` range, weighted by the blob's opacity),
+    as a camera would record a real hand (the ``hand_grain`` shift)."""
     n = len(frames)
     yy, xx = np.mgrid[0:45, 0:80].astype(np.float32)
     side = rng.integers(0, 3, n)  # 0 from the bottom, 1 from the left, 2 from the right
@@ -124,6 +128,9 @@ def add_hand(frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     skin = np.array([105.0, 135.0, 185.0], np.float32) * rng.uniform(0.6, 1.2, (n, 1, 1, 1))
     skin = skin * (1.0 - 0.25 * np.clip(r2, 0, 1))[..., None]  # darker towards the edge
     out = frames.astype(np.float32) * (1 - alpha) + skin * alpha
+    if grain:  # drawn after the blob, so the noise-free shift is the same frames as without
+        sigma = rng.uniform(0.5, 6.0, n).astype(np.float32)[:, None, None, None]
+        out = out + rng.standard_normal(out.shape, dtype=np.float32) * sigma * alpha
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
@@ -142,6 +149,7 @@ SHIFTS: Dict[str, Callable[[int, int], np.ndarray]] = {
     "overexposed": lambda n, s: make_dataset(n, s, n_tracks=4, overrides={"light": 2.2})[0],
     "heavy_noise": lambda n, s: make_dataset(n, s, n_tracks=4, overrides={"noise_sigma": 30.0})[0],
     "hand": lambda n, s: add_hand(make_dataset(n, s, n_tracks=4)[0], np.random.default_rng(s + 7)),
+    "hand_grain": lambda n, s: add_hand(make_dataset(n, s, n_tracks=4)[0], np.random.default_rng(s + 7), grain=True),
     "no_track": no_track_frames,
 }
 
