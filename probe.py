@@ -157,7 +157,7 @@ def format_tables(res: Dict[str, Any]) -> str:
         lines.append(f"| {shift} | " + " | ".join(f"{row[c]:.3f}" for c in cols)
                      + f" | {100 * res['ood_flag_rate'].get(shift, float('nan')):.0f} % |")
     unseen = res["ood_flag_rate"].get("unseen worlds (in-distribution)")
-    lines.append(f"\nthreshold {res['ood_calibration']['ood_threshold']:.1f} (1 % of training frames below); "
+    lines.append(f"\nthreshold {res['ood_calibration']['ood_threshold']:.1f} (the policy's quantile of its threshold frames below); "
                  f"test frames flagged: {100 * res['ood_flag_rate']['test (in-distribution)']:.1f} %"
                  + (f"; frames of unseen worlds flagged: {100 * unseen:.1f} %" if unseen is not None else "") + "\n")
     own = res.get("ood_flag_rate_policy_threshold")

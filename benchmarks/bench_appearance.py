@@ -100,6 +100,7 @@ def main() -> int:
               "v2 rank 40, cap 3, shrinkage 0.4": (2, lambda z: fit_low_rank_gaussian(z, 40, 3.0, 0.4))}
     if args.report:
         models["v3 rank 20, cap 3, shrinkage 0"] = (3, lambda z: fit_low_rank_gaussian(z, 20, 3.0, 0.0))
+        models["v3 rank 20, cap 3, shrinkage 0.4"] = (3, lambda z: fit_low_rank_gaussian(z, 20, 3.0, 0.4))
     else:
         for v in args.versions:
             for r in args.ranks:

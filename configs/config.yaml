@@ -18,7 +18,7 @@ latency_repeats: 200    # single-frame calls timed for ms_per_frame (one thread)
 threads: 1              # torch threads for training (0 = torch's default); on the shared 2-core
                         # machine one thread trained the convspn 2-5x faster than two
 fail_fast: null         # null: raise in single runs, record and continue in sweeps
-ood_quantile: 0.01      # share of validation frames below the out-of-distribution threshold
+ood_quantile: 0.01      # share of the calibration frames (held-out worlds; else validation, else training) below the OOD threshold
 
 # Closed-loop score in metrics.json (docs/simulator.md, "Closed-loop score"): the exported
 # policy drives these tracks at the device's latency through the robot's decision rule.

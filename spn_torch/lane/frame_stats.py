@@ -58,13 +58,14 @@ TEXTURE_FLOOR = 0.1 / 255.0
 DEFAULT_GRID: Tuple[int, int] = (15, 16)
 DEFAULT_SHRINKAGE = 1.0
 #: the default low-rank part (2026-12-22, with features version 3): 20 factors of the
-#: standardized features, each eigenvalue capped at 3, no shrinkage towards the diagonal model
-#: (version 2 had 40 factors shrunk 0.4); chosen on hand / dark frames of tuning seeds 3000-3002
-#: and false alarms on unseen worlds at the threshold of the calibration frames, training seeds
-#: 0-2 (docs/probabilistic.md). ``rank=0`` gives the diagonal model.
+#: standardized features, each eigenvalue capped at 3, shrunk 0.4 towards the diagonal model
+#: (version 2 had 40 factors); chosen on hand / dark frames of tuning seeds 3000-3002, false
+#: alarms on unseen worlds and the share of dark frames flagged at the threshold of the
+#: calibration frames (>= 90 %: without shrinkage only 18-69 % were), training seeds 0-2
+#: (docs/probabilistic.md). ``rank=0`` gives the diagonal model.
 DEFAULT_RANK = 20
 DEFAULT_MAX_RATIO = 3.0
-DEFAULT_LOW_RANK_SHRINKAGE = 0.0
+DEFAULT_LOW_RANK_SHRINKAGE = 0.4
 
 
 def num_features(grid: Tuple[int, int]) -> int:
