@@ -50,7 +50,8 @@ def evaluate(
     Returns:
         ``{"ll": mean log P(x, y), "cll": mean log P(y | x), "acc": fraction argmax_c P(c | x) == y,
         "n": rows}``. The LL is normalized by the partition function, so it is a true
-        log-likelihood even when the weights are not normalized.
+        log-likelihood even when the weights are not normalized. One class-joint pass per
+        batch gives all three (log P(x, y) is the joint at the row's own label).
     """
     ll = cll = 0.0
     correct = n = 0
@@ -61,10 +62,11 @@ def evaluate(
         if log_z is None:
             log_z = log_partition(spn, xb)
         y = labels_of(xb, class_var, num_classes)
-        post = spn.class_log_posterior(xb, class_var, num_classes)
-        ll += float((spn(xb) - log_z).sum())
-        cll += float(post.gather(1, y.unsqueeze(1)).sum())
-        correct += int((post.argmax(dim=1) == y).sum())
+        joint = spn.class_log_joint(xb, class_var, num_classes)  # (batch, classes): log S(x, y)
+        picked = joint.gather(1, y.unsqueeze(1)).squeeze(1)  # log S(x, y) of the row's own label
+        ll += float((picked - log_z).sum())
+        cll += float((picked - torch.logsumexp(joint, dim=1)).sum())
+        correct += int((joint.argmax(dim=1) == y).sum())
         n += int(xb.shape[0])
     if n == 0:
         raise ValueError("evaluate got no rows")

@@ -86,6 +86,37 @@ def _flat_log_weights(spn: CompiledSPN) -> Tensor:
     return torch.cat([m.log_weights.detach().reshape(-1) for m in spn.sum_layers()])
 
 
+def reduced_edges(spn: CompiledSPN) -> int:
+    """Edges the network of :func:`reduce_network` would have, counted without building it.
+
+    Every sum edge stays (its child is a node of the small network or a block); a product whose
+    sub-network holds a sum keeps one edge per sum-containing child plus one to the block of its
+    sum-free children; sum-free products disappear into blocks. Vectorized over the layers, so
+    :func:`spn_torch.learning.train.make_model` can skip a reduction that would not pay (networks
+    with sums right above the leaves, such as the clustering architecture).
+    """
+    arr = spn_arrays(spn)
+    num_leaves = len(arr["cat_var"]) + len(arr["gauss_var"])
+    num_layers = int(arr["num_layers"])
+    sizes = [int(arr[f"layer{i}_num_nodes"]) for i in range(num_layers)]
+    has_sum = np.zeros(num_leaves + sum(sizes), dtype=bool)
+    start, edges = num_leaves, 0
+    for i in range(num_layers):
+        n, child = sizes[i], arr[f"layer{i}_child"]
+        if str(arr[f"layer{i}_kind"]) == "sum":
+            has_sum[start : start + n] = True
+            edges += int(arr[f"layer{i}_mask"].sum())
+        else:
+            parent = arr[f"layer{i}_parent"]
+            with_sum = np.bincount(parent, weights=has_sum[child], minlength=n)
+            free = np.bincount(parent, minlength=n) - with_sum
+            node_has = with_sum > 0
+            has_sum[start : start + n] = node_has
+            edges += int(with_sum[node_has].sum()) + int((free[node_has] > 0).sum())
+        start += n
+    return edges
+
+
 def reduce_network(spn: CompiledSPN, class_var: int) -> Optional[ReducedNetwork]:
     """The :class:`ReducedNetwork` of ``spn``, or None when its root has no sum node below it."""
     arr = spn_arrays(spn)

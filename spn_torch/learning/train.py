@@ -14,7 +14,7 @@ from spn_torch.learning.history import History
 from spn_torch.learning.model import FullModel, ReducedModel
 from spn_torch.learning.monitor import ProgressBar, log_epoch, log_start, log_step
 from spn_torch.learning.protocols import TrainableModel
-from spn_torch.learning.reduce import reduce_network
+from spn_torch.learning.reduce import reduce_network, reduced_edges
 from spn_torch.learning.tensorized import TensorizedModel
 from spn_torch.learning.weights import floor_weights, restore, snapshot
 from spn_torch.network import CompiledSPN
@@ -26,14 +26,27 @@ _clock = time.perf_counter  # the wall clock of epoch times and of the time budg
 
 def make_model(spn: Network, class_var: int, num_classes: int, config: WeightLearningConfig) -> TrainableModel:
     """What the loop trains: a tensorized network's model; for a compiled network the reduced
-    model when ``config.reduce`` and the leaves stay fixed, else the full one."""
+    model when ``config.reduce``, the leaves stay fixed and the reduction pays, else the full one.
+
+    The reduction pays when the small network, run once per class value, has fewer edges than
+    the full network (:func:`reduction_pays`); both models compute the same objectives.
+    """
     if isinstance(spn, TensorizedSPN):
         return TensorizedModel(spn, class_var, num_classes)
-    if config.reduce and not config.learn_leaves and config.method != "s":
+    if config.reduce and not config.learn_leaves and config.method != "s" and reduction_pays(spn, num_classes):
         red = reduce_network(spn, class_var)
         if red is not None:
             return ReducedModel(spn, red, class_var, num_classes)
     return FullModel(spn, class_var, num_classes)
+
+
+def reduction_pays(spn: CompiledSPN, num_classes: int) -> bool:
+    """Whether the reduced network, evaluated for each of the ``num_classes`` class values over
+    precomputed block values, is smaller than the full network: true for LearnSPN networks
+    (big sum-free products of pixel leaves), false for the clustering architecture (a sum above
+    every mixture of pixel leaves; reducing its 1.04M edges kept 0.91M, so every evaluation
+    cost 3x a full pass and the block values of 2,000 rows took 7 GB)."""
+    return num_classes * reduced_edges(spn) < spn.num_edges()
 
 
 def _take(data: Any, idx: Tensor, what: str) -> Any:
