@@ -11,6 +11,17 @@ defaults:
 progress: false
 tensorboard: false
 latency_repeats: 50
+# The table reports test accuracy and ms/frame only: no closed-loop drive (up to
+# closed_loop.timeout_s per cell, a 1M-edge clustering-architecture policy drives slowly).
+closed_loop:
+  enabled: false
+# The per-epoch training metrics of the gradient methods on the first 500 training rows, not all
+# 2,000 (augmented) rows: on the clustering architecture (1.04M edges) that evaluation took longer
+# than the epoch's updates. It changes no weights (weights.tol is 0, selection uses validation).
+structure:
+  weights:
+    hd: {monitor_rows: 500}
+    d: {monitor_rows: 500}
 
 hydra:
   sweeper:
