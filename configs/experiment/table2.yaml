@@ -7,6 +7,10 @@
 # accuracy_vs_latency.png into the sweep folder (and the progress callback cells.md).
 defaults:
   - override /model: spn
+  # The paper's protocol: 500 training frames as they are, no augmentation (the default's 4 copies
+  # would make 2,000 rows and the clustering architecture's `d` cells take >1,100 CPU s each);
+  # every cell the same frames, so the comparison stays fair (docs/table2.md).
+  - override /augment: none
 
 progress: false
 tensorboard: false
