@@ -12,7 +12,7 @@ from spn_torch.lane.pipeline import ConfigError, check_config, run
 from spn_torch.lane.temperature import (fit_set, fit_temperature, fit_temperature_brier, fit_temperature_ece,
                                         fit_temperature_match, tempered_brier)
 from spn_torch.lane.calibration import expected_calibration_error
-from spn_torch.lane.temperature import softmax
+from spn_torch.lane.temperature import T_MAX, softmax
 from spn_torch.lane.world.config import WorldConfig
 from spn_torch.lane.world.dataset import make_dataset
 
@@ -133,7 +133,7 @@ def test_match_temperature_makes_mean_confidence_equal_accuracy():
 def test_match_temperature_clamps_when_accuracy_is_out_of_reach():
     labels = np.zeros(50, np.int64)
     scores = np.tile([0.0, 3.0, 0.0], (50, 1))  # always wrong: accuracy 0 < 1/3, the floor of confidence
-    assert fit_temperature_match(scores, labels) == pytest.approx(100.0, rel=1e-3)
+    assert fit_temperature_match(scores, labels) == pytest.approx(T_MAX, rel=1e-3)
 
 
 def test_brier_temperature_minimizes_the_brier_score():

@@ -12,7 +12,7 @@ from spn_torch.lane.calibration import expected_calibration_error
 from spn_torch.lane.pipeline import ConfigError, check_config, run
 from spn_torch.lane.policy import export_policy
 from spn_torch.lane.temperature import (EvidenceTemperature, calibration_metrics, fit_evidence_temperature,
-                                        fit_temperature, softmax, tempered_nll)
+                                        fit_temperature, softmax, temperature_at_bound, tempered_nll)
 
 from test_convspn_export import frames, lane_policy
 from test_pipeline import TINY_CONV, compose_cfg
@@ -155,3 +155,21 @@ def test_summary_line_names_the_evidence_map():
     assert train_entry.temperature_part(one) == "T 1.25"
     mapped = {"temperature": 1.25, "temperature_map": {"log_t_lo": math.log(0.95), "slope": -0.0021}}
     assert train_entry.temperature_part(mapped) == "T 1.25, by evidence from 0.95 (slope -0.0021/nat)"
+
+
+def test_temperature_range_holds_learnspn_sized_scores_and_flags_its_ends():
+    rng = np.random.default_rng(5)
+    labels = rng.integers(0, 3, 400)
+    # class scores hundreds of nats apart, right 70 % of the time: the NLL-optimal T is in the hundreds
+    noise = rng.normal(0.0, 300.0, (400, 3))
+    noise[np.arange(400), labels] += 160.0
+    t = fit_temperature(noise, labels)
+    assert 100.0 < t < 5000.0 and not temperature_at_bound(t)
+    assert tempered_nll(noise, labels, t) < tempered_nll(noise, labels, 100.0)
+    # always right by a wide margin: the fit sharpens to the lower end and says so
+    sure = np.zeros((30, 3))
+    sure[np.arange(30), labels[:30]] = 50.0
+    t_sure = fit_temperature(sure, labels[:30])
+    assert temperature_at_bound(t_sure) and t_sure == pytest.approx(0.05, rel=1e-6)
+    assert calibration_metrics(sure, labels[:30], t_sure)["temperature_at_bound"] is True
+    assert calibration_metrics(noise, labels, t)["temperature_at_bound"] is False

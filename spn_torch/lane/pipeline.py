@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -227,6 +228,10 @@ def run(cfg: Mapping[str, Any], run_dir: str | Path) -> dict[str, Any]:
         frame_t = np.exp(tmap.log_temperature(top_scores(policy, data.test_frames)))
         policy.set_temperature_map(tmap.log_t0, tmap.slope, tmap.ref, tmap.log_t_lo, tmap.log_t_hi)
     metrics["calibration"] = calibration_metrics(test_scores, data.test_labels, temperature, frame_temperatures=frame_t)
+    if metrics["calibration"]["temperature_at_bound"]:
+        warnings.warn(f"the temperature fit on the {fitted_on} frames ended at the end of its range (T = "
+                      f"{temperature:.4g}): the calibrated probabilities are less calibrated than the range allows "
+                      f"(metrics.json calibration.temperature_at_bound)", stacklevel=1)
     metrics["calibration"]["temperature_map"] = tmap.to_dict() if tmap is not None else None
     if frame_t is not None:
         metrics["calibration"]["test_temperature_median"] = float(np.median(frame_t))

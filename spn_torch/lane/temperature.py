@@ -26,7 +26,10 @@ import numpy as np
 
 from spn_torch.lane.calibration import calibration_summary, expected_calibration_error
 
-LOG_T_RANGE = (math.log(0.05), math.log(100.0))
+#: the temperatures a fit may choose: [0.05, 10000]. The upper end is wide because LearnSPN policies'
+#: class scores differ by hundreds of nats (up to 100 it bound their fits; docs/pipeline.md "Calibration")
+T_MIN, T_MAX = 0.05, 1.0e4
+LOG_T_RANGE = (math.log(T_MIN), math.log(T_MAX))
 #: what ``data.calibration_fit`` may name
 FIT_SETS = ("calibration", "validation", "pooled")
 
@@ -47,7 +50,7 @@ def tempered_nll(scores: np.ndarray, labels: np.ndarray, temperature: float) -> 
 
 
 def fit_temperature(scores: np.ndarray, labels: np.ndarray, iterations: int = 60) -> float:
-    """The temperature ``T`` in [0.05, 100] minimizing :func:`tempered_nll` on ``(scores, labels)``.
+    """The temperature ``T`` in [0.05, 10000] minimizing :func:`tempered_nll` on ``(scores, labels)``.
 
     Raises:
         ValueError: no rows, or scores that are not finite ``(n, C)``.
@@ -62,7 +65,7 @@ def fit_temperature(scores: np.ndarray, labels: np.ndarray, iterations: int = 60
 
 
 def _golden_log_t(loss: Callable[[float], float], iterations: int) -> float:
-    """The T in [0.05, 100] minimizing ``loss(T)`` by golden-section search in log T (``iterations`` steps)."""
+    """The T in [0.05, 10000] minimizing ``loss(T)`` by golden-section search in log T (``iterations`` steps)."""
     lo, hi = LOG_T_RANGE
     ratio = (math.sqrt(5.0) - 1.0) / 2.0
     a, b = lo + (1 - ratio) * (hi - lo), lo + ratio * (hi - lo)
@@ -112,7 +115,7 @@ def tempered_brier(scores: np.ndarray, labels: np.ndarray, temperature: float) -
 
 
 def fit_temperature_brier(scores: np.ndarray, labels: np.ndarray, iterations: int = 60) -> float:
-    """The temperature in [0.05, 100] minimizing :func:`tempered_brier` (golden-section search in log T).
+    """The temperature in [0.05, 10000] minimizing :func:`tempered_brier` (golden-section search in log T).
 
     The Brier score is proper and bin-free like the NLL but bounded per frame, so a few
     confidently wrong frames weigh less than under the NLL.
@@ -122,12 +125,12 @@ def fit_temperature_brier(scores: np.ndarray, labels: np.ndarray, iterations: in
 
 
 def fit_temperature_match(scores: np.ndarray, labels: np.ndarray, iterations: int = 60) -> float:
-    """The temperature in [0.05, 100] at which the mean top probability of ``softmax(scores (n, C) / T)``
+    """The temperature in [0.05, 10000] at which the mean top probability of ``softmax(scores (n, C) / T)``
     equals the accuracy of ``scores`` on ``labels`` ``(n,)`` (bisection in log T).
 
     The mean top probability falls monotonically as T grows (from 1 towards 1/C) and the
     accuracy does not depend on T, so the root is unique; an accuracy outside the reachable
-    range gives the nearer end of [0.05, 100]. Bin-free, it targets mean confidence - accuracy
+    range gives the nearer end of [0.05, 10000]. Bin-free, it targets mean confidence - accuracy
     directly and ignores how confidence is spread over frames.
     """
     scores, labels = _checked(scores, labels, "fit_temperature_match")
@@ -214,10 +217,17 @@ def calibration_metrics(test_scores: np.ndarray, test_labels: np.ndarray, temper
     raw = calibration_summary(softmax(scores), test_labels, bins)
     t = temperature if frame_temperatures is None else np.asarray(frame_temperatures, dtype=np.float64)[:, None]
     cal = calibration_summary(softmax(scores / t), test_labels, bins)
-    out = {"temperature": float(temperature)}
+    out = {"temperature": float(temperature), "temperature_at_bound": temperature_at_bound(temperature)}
     out.update({f"{k}_raw": v for k, v in raw.items() if k != "accuracy"})
     out.update({k: v for k, v in cal.items() if k != "accuracy"})
     return out
+
+
+def temperature_at_bound(temperature: float) -> bool:
+    """Whether a fitted ``temperature`` sits at an end of [0.05, 10000]: the fit wanted a temperature
+    outside the range, so the calibrated probabilities are less calibrated than the range allows."""
+    log_t = math.log(float(temperature))
+    return bool(min(abs(log_t - LOG_T_RANGE[0]), abs(log_t - LOG_T_RANGE[1])) < 1e-6)
 
 
 #: what ``data.calibration_map`` may name: one temperature, or a temperature of the frame's evidence
@@ -233,7 +243,7 @@ class EvidenceTemperature:
     the class scores it already has, so the map costs a few element-wise operations per frame.
 
     ``log_t_lo`` is the smallest log T of the fit frames (the map never sharpens a frame more
-    than it sharpened one it was fitted on), ``log_t_hi`` log 100. ``slope`` 0 is one
+    than it sharpened one it was fitted on), ``log_t_hi`` log 10000. ``slope`` 0 is one
     temperature ``exp(log_t0)``.
     """
 
