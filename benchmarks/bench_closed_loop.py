@@ -65,9 +65,10 @@ class EnsemblePolicy(SimPolicy):
         self.metadata = dict(members[0].metadata)
 
     def answer(self, frames: np.ndarray | None, poses: np.ndarray, evidence: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        outs = [m.answer(frames, poses, evidence or self.rule == "joint") for m in self.members]
+        need = self.has_evidence and (evidence or self.rule == "joint")
+        outs = [m.answer(frames, poses, need) for m in self.members]
         probs = np.stack([np.asarray(p, np.float64) for p, _ in outs])            # (K, batch, 3)
-        if not self.has_evidence:
+        if not need:
             return probs.mean(0).astype(np.float32), None
         log_px = np.stack([np.asarray(e, np.float64) for _, e in outs])           # (K, batch)
         top = log_px.max(0)
