@@ -216,6 +216,8 @@ class Preprocess(nn.Module):
         a product above 2.7e-4, either one near 0 a product below 1e-12), so the variance's own
         product ``q1 * q2`` serves it."""
         batch = frames.shape[0]
+        if batch == 0:  # addmv broadcasts its (1,) bias to one element, not to zero rows
+            return torch.zeros((0, 3600), dtype=torch.int64, device=frames.device)
         x = frames.to(torch.float32).view(batch * 3600, 3)
         gray = torch.addmv(self.round_quarter, x, self.gray_weights, beta=2.0).floor_().view(batch * 45, 80)
         cols = torch.mm(gray, self.blur_cols_t)  # (B * 45, 80)
