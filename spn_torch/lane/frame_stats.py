@@ -47,7 +47,6 @@ from spn_torch.layers.gaussian import MultivariateGaussian, fit_low_rank_gaussia
 GLOBAL_NAMES: List[str] = ["grey_std", "otsu_threshold", "otsu_separation", "top_minus_bottom"]
 #: version 2 added the edge-energy grid (version 1: colour grid and global statistics only);
 #: version 3 (the default) has the Laplacian texture grid in its place
-FEATURES_VERSION = "frame_features/3"
 VERSION_NAMES: Dict[int, str] = {2: "frame_features/2", 3: "frame_features/3"}
 DEFAULT_VERSION = 3
 EDGE_FLOOR = 1.0 / 255.0
